@@ -172,4 +172,19 @@ def test_in_the_background_the_plan_arrives_without_blocking_decisions() -> None
         assert disp.stats.solves, "the background solve never finished"
         ahead = disp.plan_ahead(0.0)
         assert ahead.shoes_done == len(jobs)
-        assert validate(ahead, jobs, CELL, check_max_wait=False) == [] or ahead.operations
+        assert ahead.operations, "the look-ahead schedules nothing"
+        assert {o.shoe_id for o in ahead.operations} == {j.shoe_id for j in jobs}
+    # the look-ahead runs from now: the visit already handed out is not in it. That visit and the
+    # look-ahead together are the whole run, which the validator re-checks from scratch.
+    assert first.operations and all(o.shoe_id == first.shoe_id for o in first.operations)
+    assert not set(first.operations) & set(ahead.operations)
+    whole = dataclasses.replace(ahead, operations=first.operations + ahead.operations)
+    assert validate(whole, jobs, CELL) == []
+    # the oracle can fail on this very schedule: without the handed-out visit a shoe is never taken,
+    # and one robot move pushed onto another's time is an overlap
+    assert any(first.shoe_id in p and "never done" in p for p in validate(ahead, jobs, CELL))
+    robot = sorted((o for o in whole.operations if o.step in ("take", "put")), key=lambda o: o.start_s)
+    a, b = robot[0], next(o for o in robot if o.shoe_id != robot[0].shoe_id)
+    clash = dataclasses.replace(b, start_s=a.start_s, end_s=a.end_s)
+    broken = dataclasses.replace(whole, operations=tuple(clash if o is b else o for o in whole.operations))
+    assert any("overlaps" in p for p in validate(broken, jobs, CELL))
