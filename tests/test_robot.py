@@ -8,15 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import pybullet
 import pytest
-from pybullet_utils.bullet_client import BulletClient
 
 from twin import opw
 from twin.cell import load_cell
 from twin.errors import ConfigError
 from twin.geometry import invert
+from twin.quiet import c_output_silenced
 from twin.robot import InvalidMotion, Robot, RobotSpec, load_robot
+
+with c_output_silenced():  # PyBullet prints its build time on import
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +74,8 @@ def test_urdf_loads_in_pybullet_and_agrees_with_pinocchio(robot: Robot) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "robot.urdf"
         path.write_text(robot.urdf())
-        client = BulletClient(connection_mode=pybullet.DIRECT)
+        with c_output_silenced():  # connecting prints `argv[0]=` on stdout
+            client = BulletClient(connection_mode=pybullet.DIRECT)
         try:
             body = client.loadURDF(str(path), useFixedBase=True)
             info = [client.getJointInfo(body, j) for j in range(client.getNumJoints(body))]

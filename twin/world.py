@@ -13,11 +13,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
 from twin.cell import Cell
 from twin.geometry import matrix_to_quat, quat_to_matrix, transform
+from twin.quiet import c_output_silenced
+
+with c_output_silenced():  # PyBullet prints its build time on import
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
 
 __all__ = ["TwinWorld"]
 
@@ -40,7 +43,8 @@ class TwinWorld:
     def __init__(self, cell: Cell, robot_urdf: str, shoe_in_flange: np.ndarray | None = None) -> None:
         self.cell = cell
         self._lock = threading.RLock()
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        with c_output_silenced():  # connecting prints `argv[0]=` on stdout
+            self.client = BulletClient(connection_mode=pybullet.DIRECT)
         self.client.setGravity(0, 0, 0)
         self._tmp = tempfile.TemporaryDirectory(prefix="twin-")
         urdf_path = Path(self._tmp.name) / "robot.urdf"

@@ -18,13 +18,16 @@ gripper, and reports every contact other than the intended one:
 from __future__ import annotations
 
 import numpy as np
-import pybullet
 import trimesh
 
 from twin.cell import Cell
 from twin.geometry import frame_from_z, matrix_to_quat, transform
+from twin.quiet import c_output_silenced
 from twin.robot import Robot
 from twin.world import TwinWorld
+
+with c_output_silenced():  # PyBullet prints its build time on import
+    import pybullet
 
 __all__ = ["verify_in_twin", "PATCH_CURVATURE_M", "PATCH_SLACK_M"]
 
