@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import shutil
-import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -25,6 +23,7 @@ from fmpy.model_description import ModelDescription
 
 from twin.fmu.build import validate
 from twin.fmu.errors import UnitError
+from twin.fmu.extracted import ExtractedFmu, extract_fmu
 
 __all__ = ["check_fmu", "FmuUnit", "Value"]
 
@@ -119,7 +118,7 @@ class FmuUnit:
         self._params.update({k: v for k, v in (optional or {}).items() if k in self._vars})
         self._inputs = dict(inputs or {})
         self._slave: FMU2Slave | None = None
-        self._dir: str | None = None
+        self._extracted: ExtractedFmu | None = None
         self.time_s = 0.0
 
     # ------------------------------------------------------------- life cycle
@@ -135,12 +134,11 @@ class FmuUnit:
     def open(self) -> None:
         for name in [*self._params, *self._inputs]:
             self._var(name)
-        self._dir = tempfile.mkdtemp(prefix=f"fmu-{self.instance}-")
         try:
-            fmpy.extract(str(self.path), unzipdir=self._dir)
+            self._extracted = extract_fmu(self.path, self.instance)
             self._slave = FMU2Slave(
                 guid=self.md.guid,
-                unzipDirectory=self._dir,
+                unzipDirectory=str(self._extracted.folder),
                 modelIdentifier=self.md.coSimulation.modelIdentifier,
                 instanceName=self.instance,
             )
@@ -172,9 +170,9 @@ class FmuUnit:
                     s.freeInstance()
             except Exception:  # the instance is gone either way; freeing must not mask the cause
                 pass
-        if self._dir:
-            shutil.rmtree(self._dir, ignore_errors=True)
-            self._dir = None
+        x, self._extracted = self._extracted, None
+        if x is not None:
+            x.remove()
 
     # ------------------------------------------------------------- variables
     def _var(self, name: str):  # -> fmpy ScalarVariable
