@@ -1,4 +1,4 @@
-"""Rigid transforms and quaternions. Quaternions are [w, x, y, z] (ABB order)."""
+"""Rigid transforms, quaternions and roll-pitch-yaw. Quaternions are [w, x, y, z] (ABB order)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ __all__ = [
     "transform",
     "invert",
     "frame_from_z",
+    "rpy_to_matrix",
+    "matrix_to_rpy",
 ]
 
 
@@ -96,6 +98,32 @@ def frame_from_z(z: Sequence[float], x_hint: Sequence[float] = (1.0, 0.0, 0.0)) 
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.column_stack([x, y, z])
+
+
+def rpy_to_matrix(rpy: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw [rad]: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of `rpy_to_matrix` (pitch in [-pi/2, pi/2])."""
+    R = np.asarray(R, dtype=float)
+    p = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    if abs(np.cos(p)) > 1e-9:
+        r = float(np.arctan2(R[2, 1], R[2, 2]))
+        y = float(np.arctan2(R[1, 0], R[0, 0]))
+    else:  # gimbal lock: put the whole turn in yaw
+        r = 0.0
+        y = float(np.arctan2(-R[0, 1], R[1, 1]))
+    return r, p, y
 
 
 @dataclass(frozen=True)

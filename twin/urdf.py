@@ -10,45 +10,18 @@ of a temporary file).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from twin.robot import RobotSpec, Shape
+from twin.geometry import matrix_to_rpy, rpy_to_matrix
+from twin.robot_spec import RobotSpec, Shape
 
 __all__ = ["urdf_from_spec", "matrix_to_rpy", "rpy_to_matrix"]
 
 # Rough link masses [kg] for PyBullet's dynamics (the kinematics never use them).
 _MASS_KG = {"base_link": 150.0, "link_1": 90.0, "link_2": 40.0, "link_3": 30.0, "link_4": 10.0, "link_5": 3.0,
             "link_6": 0.5}
-
-
-def rpy_to_matrix(rpy: tuple[float, float, float] | np.ndarray) -> np.ndarray:
-    """URDF roll-pitch-yaw [rad]: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
-    """Inverse of `rpy_to_matrix` (pitch in [-pi/2, pi/2])."""
-    R = np.asarray(R, dtype=float)
-    p = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
-    if abs(np.cos(p)) > 1e-9:
-        r = float(np.arctan2(R[2, 1], R[2, 2]))
-        y = float(np.arctan2(R[1, 0], R[0, 0]))
-    else:  # gimbal lock: put the whole turn in yaw
-        r = 0.0
-        y = float(np.arctan2(-R[0, 1], R[1, 1]))
-    return r, p, y
 
 
 def _f(v: float) -> str:
