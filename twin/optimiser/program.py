@@ -32,6 +32,7 @@ from twin.cell import Cell
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.errors import StepError, UnknownMethod
 from twin.optimiser.optimise import PathOptimiser, PathSolution, path_times
+from twin.optimiser.path_result import PathResult
 from twin.optimiser.redundancy import Gains
 from twin.optimiser.report import shoe_report
 from twin.optimiser.tasks import CONTACT, METHODS, StepSpec, path_task, pressing_depth_m, tool_contact
@@ -104,37 +105,6 @@ def program_cache_key(
         "gripper": cell.gripper.shoe_in_flange.to_dict(), "robot": cell.robot_config,
     }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
-
-
-@dataclass(frozen=True, eq=False)
-class PathResult:
-    """One optimised path: its joints, times and figures, and why not if it is infeasible."""
-
-    step_index: int
-    step: str
-    tool: str
-    path: str
-    module: str | None  # None when infeasible (no module is written)
-    q: np.ndarray  # (N, 6) [rad]; NaN rows where nothing reached
-    times: np.ndarray  # (N,) [s] from the first point
-    feasible: bool
-    reason: str | None
-    joint_travel: float  # [rad] sum of |dq|
-    min_clearance: float  # [m]
-    min_manipulability: float
-    targets: np.ndarray  # (N, 3) shoe frame
-    normals: np.ndarray  # (N, 3) the direction the tool axis is against (the outward normal), shoe frame
-    tcp: np.ndarray  # (N, 4, 4) the contact frames used, pressed, base frame
-    contact_angles: np.ndarray  # (N,) [rad] phi on a roller's circumference (0 elsewhere)
-    method: str
-    iterations: int
-    seconds: float
-    speed_mm_s: float
-    depth_m: float
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.times[-1]) if len(self.times) and self.feasible else 0.0
 
 
 @dataclass(frozen=True, eq=False)

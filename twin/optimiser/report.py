@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from twin.geometry import Pose, matrix_to_quat, quat_to_matrix
+from twin.optimiser.path_result import PathResult
 from twin.robot import Robot
-
-if TYPE_CHECKING:
-    from twin.optimiser.program import PathResult
 
 __all__ = ["path_entry", "shoe_report", "check_report"]
 
