@@ -6,8 +6,13 @@ Prints, in one run:
   rate for the same N payloads to a subscriber that decodes them and answers a status;
 - signals a second mirrored: a burst paced at R signals a second from a PLC (an advanced publisher,
   reliable, blocking on congestion, with miss detection) until the twin state shows the last one,
-  the misses an advanced subscriber detected, and how many the MCAP recording holds (sequence
-  numbers checked); raw Zenoh's rate and misses for the same burst.
+  and how many the MCAP recording holds (sequence numbers checked); raw Zenoh's rate and misses
+  for the same burst through a bare Zenoh peer standing in for the cell.
+
+Every count is made by bench/watcher.py: another process, its own Zenoh session (a client of the
+cell's endpoint only), so each sample it counts crossed the cell's process: the twin states the
+mirror re-published, the PLC's samples the cell's Zenoh runtime routed (an advanced subscriber
+with miss detection), the order statuses the order book published.
 
 Run: python bench/load.py [--orders 1000] [--rate 10000] [--seconds 2] [--json]
 The test suite calls these functions with smaller numbers (tests/test_load.py).
@@ -25,12 +30,13 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import msgspec
 import zenoh
 import zenoh.ext as zext
 from mcap.reader import make_reader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.aims import Figure, add_flags, finish  # noqa: E402
+from bench.watcher import WatcherArgs, finish_watcher, start_watcher  # noqa: E402
 from plant_bridge.keys import Keys  # noqa: E402
 from tests.conftest import (  # noqa: E402
     PREFIX,
@@ -45,7 +51,7 @@ from tests.conftest import (  # noqa: E402
 from tests.test_service import order  # noqa: E402
 
 __all__ = ["OrdersResult", "BurstResult", "push_orders", "signal_burst", "recorded_sequence", "raw_orders",
-           "raw_burst", "run"]
+           "raw_burst", "run", "aims"]
 
 SIGNAL = "load.seq"
 
@@ -56,27 +62,26 @@ class OrdersResult:
     accepted: int
     rejected: int
     lost: int  # no status at all, live or in the book
-    live_statuses_missed: int  # orders the MES saw no live status of, found in the book by a get
+    live_statuses_missed: int  # orders the watcher saw no live status of, found in the book by a get
+    without_reason: int  # rejected with no reason, as the watcher saw them
     seconds: float
     per_s: float
 
 
 @dataclass(frozen=True)
 class BurstResult:
+    """A burst as the watcher (another process, a client of the cell) saw it."""
+
     sent: int
-    seconds: float  # first put until the last one is seen (mirrored or received)
+    seconds: float  # first put until the watcher saw the twin state show the last one
     per_s: float
-    misses: int  # samples the advanced subscriber found missing
-    received: int  # by the advanced subscriber
+    misses: int  # samples the watcher's advanced subscriber found missing
+    received: int  # PLC samples routed by the cell to the watcher
+    received_in_order: bool
+    twin_states: int  # twin states the watcher received during the burst
+    twin_values: int  # distinct values of the signal they showed (coalesced: at most `sent`)
+    twin_in_order: bool  # the values shown never went back
     send_s: float  # how long the paced sending took
-
-
-class _Io(msgspec.Struct):
-    plc: dict = {}
-
-
-class _State(msgspec.Struct):
-    io: _Io
 
 
 def _pace(pub: zext.AdvancedPublisher | zenoh.Publisher, n: int, rate: float, payload: Callable[[int], bytes]) -> float:
@@ -96,33 +101,6 @@ def _signal(i: int) -> bytes:
     return b'{"value":%d,"ts":%.6f}' % (i, time.time())
 
 
-class _MissCounter:
-    """An advanced subscriber on `key`: counts samples and the misses Zenoh detects."""
-
-    def __init__(self, session: zenoh.Session, key: str) -> None:
-        self.received = 0
-        self.misses = 0
-        self.last = -1
-        self.lock = threading.Lock()
-        self.sub = zext.declare_advanced_subscriber(
-            session, key, self._on_sample,
-            recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
-        self.listener = self.sub.sample_miss_listener(self._on_miss)
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        with self.lock:
-            self.received += 1
-            self.last = int(json.loads(sample.payload.to_bytes())["value"])
-
-    def _on_miss(self, miss: zext.Miss) -> None:
-        with self.lock:
-            self.misses += int(miss.nb)
-
-    def close(self) -> None:
-        self.listener.undeclare()
-        self.sub.undeclare()
-
-
 def _advanced_publisher(session: zenoh.Session, key: str) -> zext.AdvancedPublisher:
     return zext.declare_advanced_publisher(
         session, key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -131,36 +109,23 @@ def _advanced_publisher(session: zenoh.Session, key: str) -> zext.AdvancedPublis
 
 
 # ---------------------------------------------------------------------- the service
-def push_orders(session: zenoh.Session, keys: Keys, n: int, tag: str = "LOAD", timeout: float = 120.0) -> OrdersResult:
-    """Push n orders at once (a short cream-and-brush plan_text); wait until each has a status.
+def push_orders(session: zenoh.Session, keys: Keys, n: int, endpoint: str, tag: str = "LOAD",
+                timeout: float = 120.0) -> OrdersResult:
+    """Push n orders at once (a short cream-and-brush plan_text); the watcher, a client of `endpoint`
+    in another process, waits until each has a status.
 
     Every 10th has a shoe size the cell refuses (rejected with a reason)."""
-    first: dict[str, str] = {}
-    lock = threading.Lock()
-    all_seen = threading.Event()
-
-    def on_status(sample: zenoh.Sample) -> None:
-        st = json.loads(sample.payload.to_bytes())
-        with lock:
-            if st["order_id"].startswith(tag) and st["order_id"] not in first:
-                first[st["order_id"]] = st["state"] if st["state"] != "rejected" or st["reason"] else "no-reason"
-                if len(first) == n:
-                    all_seen.set()
-
-    sub = session.declare_subscriber(keys.order_status_all, on_status)
-    time.sleep(0.3)
+    watcher = start_watcher(WatcherArgs(endpoint, keys.prefix, tag=tag, until_orders=n, timeout_s=timeout))
     ids = [f"{tag}-{i:05d}" for i in range(n)]
     shoe = {"model": "oxford", "size_eu": 42, "upper": "leather"}
     payloads = [json.dumps(order(oid, pair=False, shoe=dict(shoe, size_eu=60) if i % 10 == 9 else shoe)).encode()
                 for i, oid in enumerate(ids)]
-    t0 = time.perf_counter()
+    t0 = time.time()
     for oid, payload in zip(ids, payloads, strict=True):
         session.put(keys.mes_order(oid), payload, congestion_control=zenoh.CongestionControl.BLOCK)
-    all_seen.wait(timeout)
-    seconds = time.perf_counter() - t0
-    sub.undeclare()
-    with lock:
-        live = dict(first)
+    seen = finish_watcher(watcher, timeout + 30.0)
+    seconds = time.time() - t0 - (0.8 if seen["met"] else 0.0)  # less the watcher's grace after the last
+    live: dict[str, str] = seen["statuses"]
     book = {r["order_id"]: r["state"] for r in get_json(session, keys.orders_any, timeout=10.0)
             if r["order_id"].startswith(tag)}
     states = {oid: live.get(oid) or book.get(oid) for oid in ids}
@@ -168,41 +133,35 @@ def push_orders(session: zenoh.Session, keys: Keys, n: int, tag: str = "LOAD", t
     rejected = sum(1 for s in states.values() if s == "rejected")
     lost = sum(1 for s in states.values() if s is None)
     return OrdersResult(sent=n, accepted=accepted, rejected=rejected, lost=lost,
-                        live_statuses_missed=sum(1 for oid in ids if oid not in live), seconds=seconds,
+                        live_statuses_missed=sum(1 for oid in ids if oid not in live),
+                        without_reason=int(seen["statuses_without_reason"]), seconds=seconds,
                         per_s=len(live) / seconds if seconds > 0 else 0.0)
 
 
-def signal_burst(session: zenoh.Session, keys: Keys, n: int, rate: float, timeout: float = 60.0) -> BurstResult:
-    """A PLC's paced burst of `P/io/plc/load.seq`; done when the twin state shows the last value."""
-    decoder = msgspec.json.Decoder(_State)
-    seen = {"v": -1, "t": 0.0}
-    cond = threading.Condition()
-
-    def on_state(sample: zenoh.Sample) -> None:
-        v = decoder.decode(sample.payload.to_bytes()).io.plc.get(SIGNAL, -1)
-        with cond:
-            if isinstance(v, int) and v > seen["v"]:
-                seen["v"], seen["t"] = v, time.perf_counter()
-                cond.notify_all()
-
+def signal_burst(session: zenoh.Session, keys: Keys, n: int, rate: float, endpoint: str,
+                 timeout: float = 60.0) -> BurstResult:
+    """A PLC's paced burst of `P/io/plc/load.seq` from `session`; the watcher, a client of `endpoint` in
+    another process, counts until the twin state shows the last value."""
     key = keys.io("plc", SIGNAL)
-    sub = session.declare_subscriber(keys.twin_state, on_state)
-    watcher = _MissCounter(session, key)
+    watcher = start_watcher(WatcherArgs(endpoint, keys.prefix, SIGNAL, until_seq=n - 1, timeout_s=timeout))
     pub = _advanced_publisher(session, key)
     time.sleep(0.5)
-    t0 = time.perf_counter()
+    t0 = time.time()
     send_s = _pace(pub, n, rate, _signal)
-    with cond:
-        cond.wait_for(lambda: seen["v"] >= n - 1, timeout=timeout)
-        last, t_last = seen["v"], seen["t"]
-    time.sleep(0.6)  # a heartbeat period: let miss detection speak
-    seconds = (t_last - t0) if last >= n - 1 else float("inf")
-    result = BurstResult(sent=n, seconds=seconds, per_s=n / seconds, misses=watcher.misses,
-                         received=watcher.received, send_s=send_s)
-    pub.undeclare()
-    watcher.close()
-    sub.undeclare()
-    return result
+    try:
+        seen = finish_watcher(watcher, timeout + 30.0)
+    finally:
+        pub.undeclare()
+    return _burst_result(n, t0, send_s, seen)
+
+
+def _burst_result(n: int, t0_wall: float, send_s: float, seen: dict) -> BurstResult:
+    t_last = seen["seq_last_wall_s"]
+    seconds = (t_last - t0_wall) if seen["met"] and t_last is not None else float("inf")
+    return BurstResult(sent=n, seconds=seconds, per_s=n / seconds, misses=int(seen["io_misses"]),
+                       received=int(seen["io_received"]), received_in_order=bool(seen["io_in_order"]),
+                       twin_states=int(seen["twin_states"]), twin_values=int(seen["seq_seen"]),
+                       twin_in_order=bool(seen["seq_in_order"]), send_s=send_s)
 
 
 def recorded_sequence(mcap_path: Path, key: str) -> list[int]:
@@ -250,27 +209,33 @@ def raw_orders(n: int) -> float:
 
 
 def raw_burst(n: int, rate: float) -> BurstResult:
-    """The same burst between two raw sessions (advanced publisher and subscriber)."""
+    """The same burst through a bare Zenoh peer standing in for the cell: it routes the PLC's samples to
+    the watcher and re-puts each as a twin state showing it (no coalescing, no other work)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    a, b = raw_session(listen=[ep]), raw_session(connect=[ep])
-    key = Keys(PREFIX).io("plc", SIGNAL)
-    watcher = _MissCounter(a, key)
-    pub = _advanced_publisher(b, key)
-    time.sleep(0.5)
-    t0 = time.perf_counter()
-    send_s = _pace(pub, n, rate, _signal)
-    deadline = time.perf_counter() + 30
-    while watcher.last < n - 1 and time.perf_counter() < deadline:
-        time.sleep(0.001)
-    seconds = time.perf_counter() - t0
-    time.sleep(0.6)
-    result = BurstResult(sent=n, seconds=seconds, per_s=watcher.received / seconds, misses=watcher.misses,
-                         received=watcher.received, send_s=send_s)
-    pub.undeclare()
-    watcher.close()
-    a.close()
-    b.close()
-    return result
+    keys = Keys(PREFIX)
+    key = keys.io("plc", SIGNAL)
+    cell, plc = raw_session(listen=[ep]), raw_session(connect=[ep])
+    state = cell.declare_publisher(keys.twin_state, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def mirror(sample: zenoh.Sample) -> None:
+        v = json.loads(sample.payload.to_bytes())["value"]
+        state.put(json.dumps({"io": {"plc": {SIGNAL: v}}}))
+
+    sub = cell.declare_subscriber(key, mirror)
+    try:
+        watcher = start_watcher(WatcherArgs(ep, PREFIX, SIGNAL, until_seq=n - 1, timeout_s=60.0))
+        pub = _advanced_publisher(plc, key)
+        time.sleep(0.5)
+        t0 = time.time()
+        send_s = _pace(pub, n, rate, _signal)
+        seen = finish_watcher(watcher, 90.0)
+        pub.undeclare()
+    finally:
+        sub.undeclare()
+        state.undeclare()
+        plc.close()
+        cell.close()
+    return _burst_result(n, t0, send_s, seen)
 
 
 # ---------------------------------------------------------------------- one run
@@ -285,8 +250,8 @@ def run(n_orders: int, rate: float, seconds: float, tmp: Path, time_scale: float
     try:
         wait_ready(svc, mes)
         time.sleep(settle_s)
-        burst = signal_burst(mes, keys, n_signals, rate)
-        orders = push_orders(mes, keys, n_orders)
+        burst = signal_burst(mes, keys, n_signals, rate, svc.endpoint)
+        orders = push_orders(mes, keys, n_orders, svc.endpoint)
         alive = svc.alive()
     finally:
         mes.close()
@@ -311,24 +276,51 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=2.0, help="length of the burst")
     ap.add_argument("--time-scale", type=float, default=1.0, help="the service's simulation clock speed-up")
     ap.add_argument("--settle", type=float, default=4.0, help="seconds between the service's start and the burst")
+    ap.add_argument("--quick", action="store_true", help="300 orders, a half-second burst")
     ap.add_argument("--json", action="store_true")
+    add_flags(ap)
     args = ap.parse_args()
+    if args.quick:
+        args.orders, args.seconds = 300, 0.5
     with tempfile.TemporaryDirectory() as tmp:
         r = run(args.orders, args.rate, args.seconds, Path(tmp), args.time_scale, args.settle)
     if args.json:
         print(json.dumps(r, indent=2))
-        return
+    else:
+        s = r["service"]
+        o, b = s["orders"], s["signals"]
+        print(f"orders:  {o['sent']} pushed at once: {o['accepted']} accepted, {o['rejected']} rejected with a "
+              f"reason, {o['lost']} lost ({o['live_statuses_missed']} live statuses missed by the watcher)")
+        print(f"signals: {b['sent']} at {args.rate:.0f}/s (sent in {b['send_s']:.2f} s): the watcher saw "
+              f"{b['twin_states']} twin states ({b['twin_values']} distinct values), {b['received']} PLC samples "
+              f"routed by the cell, {b['misses']} missed; {s['recorded']} recorded "
+              f"({'complete, in order' if s['recorded_in_order'] else 'INCOMPLETE'})")
+        print(f"service: {'alive' if s['alive'] else 'DIED'}, exit code {s['exit_code']}")
+    finish(aims(r), args)
+
+
+def aims(r: dict) -> list[Figure]:
+    """Issue 10's aim is "nothing lost where Zenoh's reliability promises it": every count below is the
+    watcher's (another process) or the service's own recording; the rates stand beside raw Zenoh's."""
     s, raw = r["service"], r["raw_zenoh"]
     o, b, rb = s["orders"], s["signals"], raw["signals"]
-    print(f"orders:  {o['sent']} pushed at once: {o['accepted']} accepted, {o['rejected']} rejected with a reason, "
-          f"{o['lost']} lost ({o['live_statuses_missed']} live statuses missed)")
-    print(f"         {o['per_s']:.0f} orders/s accepted by the service; raw Zenoh {raw['orders_per_s']:.0f}/s "
-          f"(ratio {raw['orders_per_s'] / max(o['per_s'], 1e-9):.1f}x)")
-    print(f"signals: {b['sent']} at {args.rate:.0f}/s (sent in {b['send_s']:.2f} s): {b['per_s']:.0f}/s mirrored "
-          f"into the twin state, {b['misses']} missed (advanced subscriber), {s['recorded']} recorded "
-          f"({'complete, in order' if s['recorded_in_order'] else 'INCOMPLETE'})")
-    print(f"         raw Zenoh {rb['per_s']:.0f}/s, {rb['received']} received, {rb['misses']} missed")
-    print(f"service: {'alive' if s['alive'] else 'DIED'}, exit code {s['exit_code']}")
+    n = float(b["sent"])
+    return [
+        Figure("load", "orders with no status", o["lost"], "orders", "==", 0),
+        Figure("load", "orders with no live status", o["live_statuses_missed"], "orders", "==", 0),
+        Figure("load", "rejected with no reason", o["without_reason"], "orders", "==", 0),
+        Figure("load", "orders a second answered", o["per_s"], "1/s", "info", baseline=raw["orders_per_s"],
+               baseline_name="raw Zenoh"),
+        Figure("load", "signals missed (watcher)", b["misses"], "samples", "==", 0, rb["misses"], "raw Zenoh"),
+        Figure("load", "signals routed to the watcher", b["received"], "samples", "==", n, rb["received"],
+               "raw Zenoh"),
+        Figure("load", "signals recorded, in order", s["recorded"] if s["recorded_in_order"] else -1, "samples",
+               "==", n),
+        Figure("load", "twin state never went back", float(b["twin_in_order"]), "bool", "==", 1),
+        Figure("load", "signals a second mirrored", b["per_s"], "1/s", "info", baseline=rb["per_s"],
+               baseline_name="raw Zenoh peer"),
+        Figure("load", "service alive, clean exit", float(s["alive"] and s["exit_code"] == 0), "bool", "==", 1),
+    ]
 
 
 if __name__ == "__main__":
