@@ -4,7 +4,8 @@
          --checker.py (PlanContext from the cell)--> diagnostics
          --compiler.py--> ShoeWork (robot macro commands, PLC set points, drying)
 
-`formatter.py` prints the canonical form (its sha256 is `Plan.content_hash`);
+`model.py` holds a plan's canonical form (its sha256 is `Plan.content_hash`), `formatter.py`
+re-prints sources in it (`plan fmt`);
 `library.py` loads `config/plans/*.plan`.
 """
 

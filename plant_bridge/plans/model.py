@@ -1,20 +1,43 @@
-"""Plans and their steps as immutable, typed descriptions.
+"""Plans and their steps as immutable, typed descriptions, and their canonical text.
 
 A `Plan` compares equal to another when its name, upper and steps (every value) are
 the same; where the text stood (file, line, column) is carried along for diagnostics
-and tracing but takes no part in equality or in the content hash.
+and tracing but takes no part in equality or in the content hash. The content hash is
+the sha256 of the plan's canonical text (`format_plan`, includes inlined), which is
+therefore part of what a plan is: it lives here, beside the classes; the formatter of
+sources (`plant_bridge.plans.formatter`) prints each step line with it.
+
+Canonical form: `plan NAME`, then each statement on its own line indented by two
+spaces, the step word padded to 8 columns, the tool word to 8, then the duration and
+the keys in the order speed, amount, cream, wax, solvent, force, paths, two spaces
+apart; numbers in their shortest exact decimal form, durations in the largest of h,
+min, s that keeps them whole; `end`; one blank line between plans.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from decimal import Decimal
 from functools import cached_property
 from typing import Any
 
-from plant_bridge.plans.vocabulary import ALL_PATHS, STEPS
+from plant_bridge.plans.vocabulary import ALL_PATHS, KEY_ORDER, KEYS, STEPS, tool_word
 
-__all__ = ["Span", "Origin", "Step", "Plan", "json_number"]
+__all__ = [
+    "Span",
+    "Origin",
+    "Step",
+    "Plan",
+    "json_number",
+    "format_number",
+    "format_duration",
+    "format_step",
+    "format_plan",
+    "format_plans",
+]
 
 
 @dataclass(frozen=True)
@@ -123,8 +146,6 @@ class Plan:
     @cached_property
     def canonical_text(self) -> str:
         """The plan in canonical form, every include inlined (`format_plan`)."""
-        from plant_bridge.plans.formatter import format_plan
-
         return format_plan(self)
 
     @cached_property
@@ -143,3 +164,73 @@ class Plan:
         if with_hash:
             out["hash"] = self.content_hash
         return out
+
+
+# ------------------------------------------------------------------ the canonical form
+INDENT = "  "
+STEP_WIDTH = 8
+TOOL_WIDTH = 8
+GAP = "  "
+
+
+def format_number(x: float) -> str:
+    """The shortest decimal that parses back to exactly `x` (no exponent: the grammar has none)."""
+    if not math.isfinite(x):
+        raise ValueError(f"not a finite number: {x}")
+    if float(x).is_integer() and abs(x) < 1e16:
+        return str(int(x))
+    r = repr(float(x))
+    if "e" in r or "E" in r:
+        r = format(Decimal(r), "f")
+    return r
+
+
+def format_duration(seconds: float) -> str:
+    for unit, factor in (("h", 3600.0), ("min", 60.0)):
+        n = seconds / factor
+        if n.is_integer() and n >= 1 and n * factor == seconds:
+            return f"{format_number(n)}{unit}"
+    return f"{format_number(seconds)}s"
+
+
+def _key_text(step: Step, key: str) -> str | None:
+    spec = KEYS[key]
+    value = getattr(step, spec.field)
+    if value is None or value == ():
+        return None
+    if spec.kind == "quantity":
+        unit = {"speed": "rpm", "volume": "ml", "force": "N"}[spec.unit_kind or ""]
+        return f"{key}={format_number(value)}{unit}"
+    if spec.kind == "names":
+        return f"{key}={','.join(value)}"
+    return f"{key}={value}"
+
+
+def format_step(step: Step) -> str:
+    """One step line in canonical form, without its indent."""
+    args: list[str] = []
+    if step.duration_s is not None:
+        args.append(format_duration(step.duration_s))
+    args.extend(t for t in (_key_text(step, k) for k in KEY_ORDER) if t is not None)
+    word = tool_word(step.step, step.tool)
+    head = step.step
+    if word is None and not args:
+        return head
+    line = head.ljust(STEP_WIDTH) if len(head) < STEP_WIDTH else head + GAP
+    if word is not None:
+        if not args:
+            return line + word
+        line += word.ljust(TOOL_WIDTH) if len(word) < TOOL_WIDTH else word + GAP
+    return line + GAP.join(args)
+
+
+def format_plan(plan: Plan) -> str:
+    """The plan in canonical form, includes inlined, ending with a newline."""
+    lines = [f"plan {plan.name}", f"{INDENT}upper {plan.upper}"]
+    lines.extend(INDENT + format_step(s) for s in plan.steps)
+    lines.append("end")
+    return "\n".join(lines) + "\n"
+
+
+def format_plans(plans: Iterable[Plan]) -> str:
+    return "\n".join(format_plan(p) for p in plans)
