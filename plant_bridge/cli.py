@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "schedule",
     "calibrate",
     "fmus",
+    "config",
     "replay",
     "router",
 )

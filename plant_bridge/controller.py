@@ -4,6 +4,11 @@ Whenever the robot is free the dispatcher picks what it does next (a dried shoe 
 of its storage, or a new shoe from the line when a storage is free for it); the visit's
 actions go to the devices as commands, each awaited until the device acknowledges it.
 Drying happens in one of the 18 storages, assigned dynamically.
+
+Every action goes out under an id of its own, `<shoe>.<visit>.<action>` (`.<n>` for the n-th
+try after a refusal): the same id after a restart, so a device that already carried it out
+answers with its first result instead of acting twice (no second dose of cream, no second
+pass of a path), and a path a crash cut short is resumed by the robot where it stopped.
 """
 
 from __future__ import annotations
@@ -160,6 +165,9 @@ class Controller:
                 active = [s for s in self.shoes.values() if s.state in ("waiting", "drying", "resume")]
                 pick = self.dispatcher.pick(active, self.clock.now(), len(self.free_storages()),
                                             self.state.io.get("plc", {}))
+            holding = self.state.io.get("robot", {}).get("holding")
+            if pick is not None and holding and holding != pick.shoe.shoe_id and holding in self.shoes:
+                pick = None  # the gripper holds a shoe whose visit was cut short: only that one goes on
             if pick is None:
                 self._wake.clear()
                 timeout = self._next_ready_wall()
@@ -230,7 +238,7 @@ class Controller:
             for i in range(shoe.action_index, len(visit.actions)):
                 action = visit.actions[i]
                 if not (resuming and i == shoe.action_index and self._already_done(shoe, action)):
-                    await self._do(shoe, action, shoe.target_storage)
+                    await self._do(shoe, action, shoe.target_storage, f"{shoe.shoe_id}.{shoe.next_visit}.{i}")
                 if self.store is not None:
                     self.store.action_done(shoe.shoe_id, shoe.next_visit, i, action.command, self.clock.now())
                 shoe.action_index = i + 1
@@ -238,7 +246,8 @@ class Controller:
             self._visit_done(shoe, visit)
             self.dispatcher.done(shoe, shoe.next_visit - 1, self.clock.now())
             if visit.target != "storage":
-                await self.devices.call("scada", "shoe_done", {"shoe_id": shoe.shoe_id}, timeout_s=30)
+                await self.devices.call("scada", "shoe_done", {"shoe_id": shoe.shoe_id}, timeout_s=30,
+                                        cmd_id=f"{shoe.shoe_id}.done")
                 self._maybe_done(shoe.order_id)
         except DeviceError as e:
             await self._fail(shoe, str(e))
@@ -266,7 +275,7 @@ class Controller:
             return holding == shoe.shoe_id
         if action.device == "robot" and action.command == "put":
             return holding != shoe.shoe_id
-        return False  # set points are idempotent; an interrupted path is run again from its start
+        return False  # the device's journal knows the rest: a repeated id is answered, a cut path resumed
 
     def persist(self, shoe: ShoeRun) -> None:
         if self.store is not None:
@@ -280,7 +289,7 @@ class Controller:
             shoe.state = "requested"
             self._status(shoe, "requested", "line")
             await self.devices.call("scada", "request_shoe", {"shoe_id": shoe.shoe_id, "order_id": shoe.order_id},
-                                    timeout_s=30)
+                                    timeout_s=30, cmd_id=f"{shoe.shoe_id}.request")
         deadline = self.clock.now() + 600.0
         while self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id:
             if self.clock.now() > deadline:
@@ -289,7 +298,7 @@ class Controller:
         shoe.state = "active"
         self._status(shoe, "arrived", "transfer")
 
-    async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None) -> None:
+    async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None, cmd_id: str) -> None:
         args: dict[str, Any] = dict(action.args)
         if action.device == "robot":
             if action.command == "take":
@@ -312,7 +321,7 @@ class Controller:
                     await self.devices.call("robot", "upload", {"module": module, "text": text}, timeout_s=30)
                     self.uploaded.add(module)
                 self._status(shoe, action.step, f"tool:{args.get('tool')}")
-            applied = await self.devices.call("robot", action.command, args, timeout_s=600, retries=0)
+            applied = await self.devices.call("robot", action.command, args, timeout_s=600, retries=0, cmd_id=cmd_id)
             if action.command == "take":
                 if args.get("source") == "storage" and shoe.storage is not None:
                     self.reserved.pop(shoe.storage, None)
@@ -324,7 +333,7 @@ class Controller:
                 self._status(shoe, action.step or "put", f"storage:{target_storage}")
             del applied
         elif action.device == "plc":
-            await self._plc(action.command, args)
+            await self._plc(action.command, args, cmd_id)
         else:
             raise DeviceError(action.device, action.command, "unknown device in compiled work")
 
@@ -338,20 +347,25 @@ class Controller:
                 r.order_id == order_id for r in self.shoes.values()):
             self.book.set_state(order_id, "done")
 
-    async def _plc(self, command: str, args: dict[str, Any]) -> None:
-        """A PLC set point; while its machine is on Hold the shoe waits in the gripper (Hold is not a fault)."""
+    async def _plc(self, command: str, args: dict[str, Any], cmd_id: str) -> None:
+        """A PLC set point; while its machine is on Hold the shoe waits in the gripper (Hold is not a fault).
+
+        A try the PLC refused (on Hold) did nothing; the next try goes out under the next id."""
         tool = self.cell.tools.get(str(args.get("tool")))
         machine = tool.machine if tool is not None else None
         deadline = self.clock.now() + 3600.0
+        attempt = 0
         while True:
             self._follow_machines()
             if machine is None or machine not in self.machines_held:
                 try:
-                    await self.devices.call("plc", command, args, timeout_s=120)
+                    await self.devices.call("plc", command, args, timeout_s=120,
+                                            cmd_id=cmd_id if attempt == 0 else f"{cmd_id}.{attempt}")
                     return
                 except DeviceError as e:
                     if "on Hold" not in e.message:
                         raise
+                    attempt += 1
             if self.clock.now() > deadline:
                 raise DeviceError("plc", command, f"{machine} stayed on Hold for an hour")
             await asyncio.sleep(0.05)

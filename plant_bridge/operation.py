@@ -48,14 +48,15 @@ class GatedDevices:
         return getattr(self.inner, name)
 
     async def call(self, device: str, command: str, args: dict[str, Any] | None = None,
-                   timeout_s: float = 60.0, retries: int | None = None) -> dict[str, Any]:
+                   timeout_s: float = 60.0, retries: int | None = None, cmd_id: str | None = None) -> dict[str, Any]:
         await self.open.wait()
         self.in_flight += 1
         try:
             escalated = False
             while True:
                 try:
-                    result = await self.inner.call(device, command, args, timeout_s=timeout_s, retries=retries)
+                    result = await self.inner.call(device, command, args, timeout_s=timeout_s, retries=retries,
+                                                   cmd_id=cmd_id)
                     break
                 except DeviceTimeout as e:
                     if self.operation is None:

@@ -1,23 +1,51 @@
 """The planner: an order's plan checked against the cell, then compiled and given trajectories.
 
 `validate` runs on arrival (the model, the plan or plan text, the upper, the mesh); any
-breach is a reason the MES can act on. `plan_order` runs in a worker thread: for each
-shoe of the pair it compiles the plan into the cell's work and has the optimiser
-(`twin.optimiser`: templates projected onto the shoe, kinematic redundancy, variable TCP)
-make one RAPID module for every path of every contact step, replayed in the PyBullet twin
-before it counts; `planned` means every path of both shoes is feasible and verified.
-Programs are cached by (model, size, side, plan hash, mesh, tool calibration, machine
-poses); an order whose shoe cannot be finished fails with the optimiser's reason.
+breach is a reason the MES can act on. Planning compiles the plan into each shoe's work
+(cheap, in the caller's process) and gets one verified program for each side of the pair:
+the optimiser (`twin.optimiser`: templates projected onto the shoe, kinematic
+redundancy, variable TCP) makes one RAPID module for every path of every contact step,
+replayed in the PyBullet twin before it counts; `planned` means every path of both shoes
+is feasible and verified. An order whose shoe cannot be finished fails with the
+optimiser's reason.
+
+Programs are keyed by `program_cache_key` (model, size, side, plan hash, mesh content,
+the calibration of the tools the program works with and their machines, the code
+version) and looked up in order: the in-memory cache, the program store in the state
+folder (`plant_bridge.program_store`, so a restart plans nothing again), then the
+optimiser. The service awaits `plan_order_async`, which sends the heavy part to the
+worker processes of `plant_bridge.planning_pool` (two orders wanting the same program
+share one job; an order cancelled meanwhile drops its job if nobody else waits for it);
+`plan_order` does the same in the caller's thread (tests, tools). A stored program made
+while other machines or tools stood elsewhere (`calibration_digest`) is replayed in the
+twin again before reuse and optimised again only if something now touches.
+
+Every program the optimiser makes is reported through `on_program("optimised", ...)`,
+every one used again through `on_program("program-reused", ...)` (the service puts both
+on `P/events`).
 """
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
 import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from plant_bridge.errors import BridgeError
 from plant_bridge.messages import Order
+from plant_bridge.planning_pool import (
+    GENERIC_SHOE_KEY,
+    JobResult,
+    PlanningPool,
+    ProgramJob,
+    StepDescription,
+    WorkerDied,
+    make_program,
+)
 from plant_bridge.plans import (
     PlanContext,
     PlanError,
@@ -26,37 +54,63 @@ from plant_bridge.plans import (
     load_plan_text,
     plan_for_model,
 )
+from plant_bridge.program_store import ProgramStore
 from plant_bridge.work import Action, ShoeRun, split_visits
 from twin.cell import Cell
 from twin.errors import TwinError
-from twin.optimiser import ShoeProgram, StepSpec, module_name, optimise_paths
-from twin.optimiser.program import program_cache_key
+from twin.optimiser import ShoeProgram, module_name
+from twin.optimiser.program import calibration_digest, program_cache_key
 from twin.rapid import rename_module
 from twin.robot import load_robot
-from twin.shoes import cached_user_mesh, shoe_mesh
+from twin.shoes import cached_user_mesh
 from twin.taught import TaughtPositions
-from twin.templates import project_all
 
-__all__ = ["Planner", "PlanningError"]
+__all__ = ["Planner", "PlanningError", "ProgramListener"]
 
-_GENERIC_KEY = "S"  # programs are cached for any shoe of the same kind; modules get each shoe's names
+ProgramListener = Callable[[str, str, "str | None"], None]  # (code, message, order_id)
+CACHE_PROGRAMS = 256  # programs kept in memory (some 60 kB each); the store keeps every one
 
 
 class PlanningError(BridgeError):
     """An order that cannot be planned, with the reason."""
 
 
+@dataclasses.dataclass
+class _Shoe:
+    shoe_id: str
+    side: str
+    actions: list[Action]
+
+    @property
+    def robot_runs(self) -> list[Action]:
+        return [a for a in self.actions if a.device == "robot" and a.command == "run"]
+
+
 class Planner:
-    def __init__(self, cell: Cell) -> None:
+    def __init__(
+        self,
+        cell: Cell,
+        store: ProgramStore | None = None,
+        pool: PlanningPool | None = None,
+        on_program: ProgramListener | None = None,
+    ) -> None:
         self.cell = cell
         self.ctx = PlanContext.from_cell(cell)
         self.library = PlanLibrary.load(cell, self.ctx)
+        self.store = store
+        self.pool = pool
+        self.on_program = on_program
         self._local = threading.local()
-        self._cache: dict[str, ShoeProgram] = {}
+        self._cache: OrderedDict[str, ShoeProgram] = OrderedDict()
         self._lock = threading.Lock()
+        self._inflight: dict[str, asyncio.Task] = {}
+        self._waiters: dict[str, int] = {}
+        self.optimiser_calls = 0  # jobs the optimiser ran for this planner (made a program or not)
+        self.optimised = 0  # programs the optimiser made for this planner
+        self.reused = 0  # programs used again (memory, store, a shared job)
 
     def set_cell(self, cell: Cell) -> None:
-        """The calibrated cell changed: new plans use it (cached paths are keyed by tool radius and machine pose)."""
+        """The calibrated cell changed: new plans use it (program keys hold tool radii and machine poses)."""
         self.cell = cell
         self._local = threading.local()  # taught positions follow the machines
 
@@ -91,7 +145,113 @@ class Planner:
                 raise PlanningError(f"mesh {order.mesh}: {e}") from None
         return (order.plan, plan.content_hash)
 
-    # ------------------------------------------------------------------ planning (worker thread)
+    # ------------------------------------------------------------------ planning: the cheap part
+    def _shoes(self, order: Order, plan: Any) -> list[_Shoe]:
+        shoes = []
+        for shoe_id in order.shoe_ids():
+            side = "right" if shoe_id.endswith("-R") else "left"
+            try:
+                work = compile_work(plan, self.ctx, order.shoe.model, side, shoe_id)
+            except PlanError as e:
+                raise PlanningError(_plan_reason(e)) from None
+            shoes.append(_Shoe(shoe_id, side, _actions(work)))
+        return shoes
+
+    def job(self, order: Order, side: str, plan: Any, cell: Cell | None = None) -> ProgramJob:
+        """The picklable spec of one shoe's program, with its key."""
+        cell = cell or self.cell
+        model, size, mesh_path = order.shoe.model, order.shoe.size_eu, order.mesh
+        try:
+            typed = plan_for_model(plan, self.ctx, model)
+        except PlanError as e:
+            raise PlanningError(_plan_reason(e)) from None
+        steps = tuple(StepDescription(i, s.step, str(s.tool), s.force_n, tuple(s.paths))
+                      for i, s in enumerate(typed.steps) if s.contact)
+        key = program_cache_key(cell, model, size, side, plan.content_hash, mesh_path,
+                                tools={s.tool for s in steps}, steps=[s.to_json() for s in steps])
+        return ProgramJob(key, cell, model, float(size), side, None if mesh_path is None else str(mesh_path), steps,
+                          calibration_digest(cell),
+                          store_dir=None if self.store is None else str(self.store.folder))
+
+    def _runs(self, order: Order, plan: Any, cell: Cell, shoes: list[_Shoe],
+              programs: dict[str, ShoeProgram]) -> list[ShoeRun]:
+        steps = plan_for_model(plan, self.ctx, order.shoe.model).to_json()["steps"]
+        runs = []
+        for shoe in shoes:
+            modules = self._modules(order, shoe, cell, programs.get(shoe.side))
+            runs.append(ShoeRun(shoe_id=shoe.shoe_id, order_id=order.order_id, side=shoe.side,
+                                model=order.shoe.model, size_eu=order.shoe.size_eu,
+                                visits=split_visits(shoe.actions), modules=modules, priority=order.priority,
+                                steps=steps))
+        return runs
+
+    def _modules(self, order: Order, shoe: _Shoe, cell: Cell, program: ShoeProgram | None) -> dict[str, str]:
+        """One verified RAPID module for every path the shoe's work runs (the optimiser, paper sections 6-8)."""
+        modules: dict[str, str] = {}
+        for a in shoe.robot_runs:
+            tool, path = str(a.args["tool"]), str(a.args["path"])
+            text = None if program is None else program.modules.get(module_name(GENERIC_SHOE_KEY, a.step_index, path))
+            if text is None:
+                raise PlanningError(f"shoe {order.order_id} ({shoe.side}) step {a.step} with {tool}: path {path} has "
+                                    "no module")
+            if cell.tool(tool).kind == "roller":
+                a.args["plan_radius_mm"] = cell.tool(tool).radius_mm  # the TCP the module was made for
+            modules[str(a.args["module"])] = rename_module(text, str(a.args["module"]))
+        return modules
+
+    # ------------------------------------------------------------------ programs: memory, store
+    def _cached(self, key: str) -> ShoeProgram | None:
+        with self._lock:
+            program = self._cache.get(key)
+            if program is not None:
+                self._cache.move_to_end(key)
+            return program
+
+    def _keep(self, key: str, program: ShoeProgram) -> None:
+        with self._lock:
+            self._cache[key] = program
+            self._cache.move_to_end(key)
+            while len(self._cache) > CACHE_PROGRAMS:
+                self._cache.popitem(last=False)
+
+    def _tell(self, code: str, message: str, order_id: str | None) -> None:
+        with self._lock:
+            if code == "optimised":
+                self.optimised += 1
+            else:
+                self.reused += 1
+        if self.on_program is not None:
+            self.on_program(code, message, order_id)
+
+    def _from_store(self, job: ProgramJob) -> tuple[ShoeProgram | None, ProgramJob]:
+        """A stored program as it is (its obstacles unmoved), else the job (to check a stored one again, or make)."""
+        if self.store is None:
+            return None, job
+        stored = self.store.get(job.key)
+        if stored is None:
+            return None, job
+        if stored.calibration == job.calibration:
+            return stored.program, job
+        return None, dataclasses.replace(job, check=stored.program)
+
+    def _result(self, job: ProgramJob, result: JobResult, order_id: str) -> ShoeProgram | None:
+        if not result.checked_only:
+            with self._lock:
+                self.optimiser_calls += 1
+        if result.program is None:
+            return None
+        self._keep(job.key, result.program)
+        what = f"{job.model} {job.size_eu:g} {job.side}"
+        if result.checked_only:
+            self._tell("program-reused", f"program {job.key} ({what}) reused from the state folder: the twin "
+                       f"found it clean among the moved machines and tools (pid {result.pid}, "
+                       f"{result.seconds:.2f} s)", order_id)
+        else:
+            self._tell("optimised", f"program {job.key} ({what}) optimised in {result.seconds:.2f} s "
+                       f"(pid {result.pid})", order_id)
+        return result.program
+
+    # ------------------------------------------------------------------ planning in the caller's thread
     def _robot(self) -> tuple[Any, TaughtPositions]:
         loc = self._local
         if not hasattr(loc, "robot"):
@@ -100,72 +260,103 @@ class Planner:
         return loc.robot, loc.taught
 
     def plan_order(self, order: Order) -> list[ShoeRun]:
+        """Plan an order here, in the caller's thread (the service awaits `plan_order_async` instead)."""
+        cell = self.cell
         plan = self.resolve_plan(order)
-        runs = []
-        for shoe_id in order.shoe_ids():
-            side = "right" if shoe_id.endswith("-R") else "left"
-            try:
-                work = compile_work(plan, self.ctx, order.shoe.model, side, shoe_id)
-            except PlanError as e:
-                raise PlanningError(_plan_reason(e)) from None
-            actions = _actions(work)
-            modules = self._modules(order, side, plan, actions)
-            runs.append(ShoeRun(shoe_id=shoe_id, order_id=order.order_id, side=side, model=order.shoe.model,
-                                size_eu=order.shoe.size_eu, visits=split_visits(actions), modules=modules,
-                                priority=order.priority, steps=plan_for_model(plan, self.ctx, order.shoe.model)
-                                .to_json()["steps"]))
-        return runs
-
-    def _modules(self, order: Order, side: str, plan: Any, actions: list[Action]) -> dict[str, str]:
-        """One verified RAPID module for every path the shoe's work runs (the optimiser, paper sections 6-8)."""
-        runs = [a for a in actions if a.device == "robot" and a.command == "run"]
-        if not runs:
-            return {}
-        program = self._program(order, side, plan)
-        modules: dict[str, str] = {}
-        for a in runs:
-            tool, path = str(a.args["tool"]), str(a.args["path"])
-            generic = module_name(_GENERIC_KEY, a.step_index, path)
-            text = program.modules.get(generic)
-            if text is None:
-                raise PlanningError(f"shoe {order.order_id} ({side}) step {a.step} with {tool}: path {path} has no "
-                                    "module")
-            if self.cell.tool(tool).kind == "roller":
-                a.args["plan_radius_mm"] = self.cell.tool(tool).radius_mm  # the TCP the module was made for
-            modules[str(a.args["module"])] = rename_module(text, str(a.args["module"]))
-        return modules
+        shoes = self._shoes(order, plan)
+        programs = {s.side: self._program(order, s.side, plan) for s in shoes if s.robot_runs}
+        return self._runs(order, plan, cell, shoes, programs)
 
     def _program(self, order: Order, side: str, plan: Any) -> ShoeProgram:
-        """The optimised, twin-verified program of one shoe; cached by (model, size, side, plan, calibration)."""
-        model, size, mesh_path = order.shoe.model, order.shoe.size_eu, order.mesh
-        key = program_cache_key(self.cell, model, size, side, plan.content_hash, mesh_path)
-        with self._lock:
-            cached = self._cache.get(key)
-        if cached is not None:
-            return cached
+        """The optimised, twin-verified program of one shoe, made here if neither memory nor the store has it."""
+        job = self.job(order, side, plan)
+        what = f"{job.model} {job.size_eu:g} {job.side}"
+        program = self._cached(job.key)
+        if program is not None:
+            self._tell("program-reused", f"program {job.key} ({what}) reused from memory", order.order_id)
+            return program
+        program, job = self._from_store(job)
+        if program is not None:
+            self._keep(job.key, program)
+            self._tell("program-reused", f"program {job.key} ({what}) reused from the state folder", order.order_id)
+            return program
         robot, taught = self._robot()
-        typed = plan_for_model(plan, self.ctx, model)
-        try:
-            names = sorted({p for s in typed.steps for p in s.paths})
-            projected = project_all(self.cell, model, size, side, mesh_path, names=names) if names else {}
-            steps = [StepSpec(i, s.step, str(s.tool), s.force_n, tuple(projected[p] for p in s.paths))
-                     for i, s in enumerate(typed.steps) if s.contact]
-            program = optimise_paths(self.cell, robot, model, size, side, steps, mesh_path, taught.q_home,
-                                     key=_GENERIC_KEY)
-        except TwinError as e:
-            raise PlanningError(f"shoe {order.order_id} ({side}): {e}") from None
-        if not program.feasible:
-            raise PlanningError(f"shoe {order.order_id} ({side}) cannot be finished: " + "; ".join(program.reasons))
-        from twin.optimiser import verify_in_twin  # PyBullet: only when a program is verified
-
-        problems = verify_in_twin(self.cell, robot, program, shoe_mesh(self.cell, model, size, side, mesh_path))
-        if problems:
-            raise PlanningError(f"shoe {order.order_id} ({side}): the twin found contacts other than the intended "
-                                "ones: " + "; ".join(problems[:3]))
-        with self._lock:
-            self._cache[key] = program
+        result = make_program(job, robot, taught.q_home)
+        program = self._result(job, result, order.order_id)
+        if program is None:
+            raise PlanningError(f"shoe {order.order_id} ({side}): {result.reason}")
         return program
 
+    # ------------------------------------------------------------------ planning on the event loop
+    async def plan_order_async(self, order: Order) -> list[ShoeRun]:
+        """Plan an order with the optimiser in the worker processes; the loop only sends specs and keeps results."""
+        cell = self.cell
+        plan = self.resolve_plan(order)
+        shoes = self._shoes(order, plan)
+        sides = [s.side for s in shoes if s.robot_runs]
+        found = await asyncio.gather(*(self._program_async(order, side, plan, cell) for side in sides))
+        return self._runs(order, plan, cell, shoes, dict(zip(sides, found, strict=True)))
+
+    async def _program_async(self, order: Order, side: str, plan: Any, cell: Cell) -> ShoeProgram:
+        job = self.job(order, side, plan, cell)
+        what = f"{job.model} {job.size_eu:g} {job.side}"
+        program = self._cached(job.key)
+        if program is not None:
+            self._tell("program-reused", f"program {job.key} ({what}) reused from memory", order.order_id)
+            return program
+        task = self._inflight.get(job.key)
+        shared = task is not None
+        if task is None:
+            task = asyncio.ensure_future(self._obtain(job, order.order_id))
+            self._inflight[job.key] = task
+            task.add_done_callback(lambda t, key=job.key: self._inflight.pop(key, None)
+                                   if self._inflight.get(key) is t else None)
+        self._waiters[job.key] = self._waiters.get(job.key, 0) + 1
+        try:
+            program, reason = await asyncio.shield(task)
+        except asyncio.CancelledError:
+            if self._release(job.key) == 0 and not task.done():
+                task.cancel()  # nobody else waits: the queued job goes too
+            raise
+        except WorkerDied as e:
+            self._release(job.key)
+            raise PlanningError(f"shoe {order.order_id} ({side}): {e}") from None
+        except Exception as e:  # noqa: BLE001 - a fault in the optimiser fails the order, never the cell
+            self._release(job.key)
+            raise PlanningError(f"shoe {order.order_id} ({side}): the optimiser failed: {e!r}") from None
+        self._release(job.key)
+        if program is None:
+            raise PlanningError(f"shoe {order.order_id} ({side}): {reason}")
+        if shared:
+            self._tell("program-reused", f"program {job.key} ({what}) shared with an order planned at the same time",
+                       order.order_id)
+        return program
+
+    def _release(self, key: str) -> int:
+        left = self._waiters.get(key, 1) - 1
+        if left <= 0:
+            self._waiters.pop(key, None)
+        else:
+            self._waiters[key] = left
+        return max(0, left)
+
+    async def _obtain(self, job: ProgramJob, order_id: str) -> tuple[ShoeProgram | None, str | None]:
+        """(program, None) from the store or a worker, else (None, the reason)."""
+        what = f"{job.model} {job.size_eu:g} {job.side}"
+        program, job = await asyncio.to_thread(self._from_store, job)
+        if program is not None:
+            self._keep(job.key, program)
+            self._tell("program-reused", f"program {job.key} ({what}) reused from the state folder", order_id)
+            return program, None
+        if self.pool is not None:
+            result = await self.pool.run(job)
+        else:
+            result = await asyncio.to_thread(self._make_here, job)
+        return self._result(job, result, order_id), result.reason
+
+    def _make_here(self, job: ProgramJob) -> JobResult:
+        robot, taught = self._robot()
+        return make_program(job, robot, taught.q_home)
 
 def _plan_reason(e: PlanError) -> str:
     diags = getattr(e, "diagnostics", None)

@@ -2,15 +2,14 @@
 
 The parts, each with one job: the mirror (I/O into the twin, twin state out), the order
 book and intake (MES orders, status), the planner (plans and trajectories per shoe), the
-controller (runs the shoes through the cell), the recorder (MCAP), and with `--sim` the
-plant: the plant bridge (OPC UA, the robot's line and FTP) and with `--sim` the simulated
-plant's servers it connects to; the PackML machine (`operation`) and the cell's OPC UA server.
+controller (runs the shoes through the cell), the recorder (MCAP), the plant bridge (OPC UA,
+the robot's line and FTP) and with `--sim` the simulated plant's own process it connects to
+(`devices.sim.process`, supervised); the PackML machine (`operation`) and the cell's OPC UA server.
 """
 
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import gc
 import logging
 import time
@@ -21,7 +20,8 @@ from plant_bridge.calibration import CellCalibration
 from plant_bridge.clock import SimClock
 from plant_bridge.controller import Controller
 from plant_bridge.devices.client import DeviceClient
-from plant_bridge.devices.live.bridge import open_plant
+from plant_bridge.devices.plant import open_plant
+from plant_bridge.devices.sim.process import find_running_plant, retire
 from plant_bridge.dispatch import ScheduledDispatcher
 from plant_bridge.keys import DEVICES, Keys
 from plant_bridge.messages import OrderError
@@ -30,6 +30,8 @@ from plant_bridge.opcua_server import CellOpcUaServer
 from plant_bridge.operation import CellOperation, GatedDevices
 from plant_bridge.orders import Intake, OrderBook
 from plant_bridge.planner import Planner, PlanningError
+from plant_bridge.planning_pool import PlanningPool
+from plant_bridge.program_store import ProgramStore
 from plant_bridge.recorder import Recorder
 from plant_bridge.session import Bus, open_session, zenoh_config
 from plant_bridge.store import Store
@@ -71,13 +73,29 @@ class CellService:
         self.cell = apply_calibration(self.base_cell, CalibrationHistory(options.state_dir))
         self.keys = Keys.for_cell(self.cell.prefix, self.cell.cell_id)
         self.store = Store(options.state_dir)
-        # the simulation clock goes on from where the last run stopped (drying times survive a restart)
-        self.clock = SimClock(options.time_scale, start_unix=max(time.time(), float(self.store.meta("clock", 0.0))))
+        # the simulation clock goes on from where the last run stopped (drying times survive a restart);
+        # a simulated plant that outlived the last service keeps its clock, and the service takes it
+        self.adopt = find_running_plant(options.state_dir) if options.mode == "sim" else None
+        if self.adopt is not None and abs(self.adopt.clock[0] - options.time_scale) > 1e-9:
+            log.warning("the simulated plant left running (pid %d) runs at time scale %g, not %g: stopping it",
+                        self.adopt.pid, self.adopt.clock[0], options.time_scale)
+            retire(self.adopt)
+            self.adopt = None
+        if self.adopt is not None:
+            self.clock = SimClock.at(*self.adopt.clock)
+        else:
+            self.clock = SimClock(options.time_scale,
+                                  start_unix=max(time.time(), float(self.store.meta("clock", 0.0))))
         self.stopping = asyncio.Event()
         self.ready = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._planning: dict[str, asyncio.Task] = {}
-        self._executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        # the optimiser in worker processes (started now: they load the robot while the service starts);
+        # its programs kept in the state folder for a restart or a repeated order
+        self.programs = ProgramStore(options.state_dir / "programs")
+        self.planning_pool = PlanningPool(self.cell, self.cell.planner.workers, on_event=lambda severity, code, msg: (
+            self.bus.event(severity, msg, code=code, source="planner") if getattr(self, "bus", None) else None))
+        self.planning_pool.start()
 
     # ------------------------------------------------------------------ wiring
     def _endpoints(self) -> list[str]:
@@ -121,7 +139,8 @@ class CellService:
             book = OrderBook(bus, on_state=on_state, store=self.store)
             book.start()
             self.book = book
-            self.planner = Planner(cell)
+            self.planner = Planner(cell, self.programs, self.planning_pool, on_program=lambda code, msg, order_id: (
+                bus.event("info", msg, code=code, order_id=order_id, source="planner")))
             self.calibration = CellCalibration(self.base_cell, opts.state_dir, bus)
             self.calibration.listeners.append(self._on_calibrated)
             self.calibration.start()
@@ -140,7 +159,7 @@ class CellService:
             self._mes_sub = bus.subscribe_async(self.keys.mes_orders_any, loop, self.intake.handle)
 
             plant = open_plant(opts.mode, cell, self.clock, self._endpoints(), state_dir=opts.state_dir,
-                               session=session)
+                               session=session, bus=bus, adopt=self.adopt)
             await plant.start()
             self.plant = plant
             self.operation.start()
@@ -168,7 +187,7 @@ class CellService:
         # first what burns CPU: the scheduler's solver and the planner's queue
         if getattr(self, "dispatcher", None) is not None:
             self.dispatcher.close()
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        self.planning_pool.close()  # queued jobs dropped, workers terminated (a path in progress is not waited for)
         view = getattr(self, "operator_view", None)
         if view is not None:
             try:
@@ -237,7 +256,9 @@ class CellService:
         """Orders and shoes from the store: every order that was not finished goes on."""
         ids = self.book.restore()
         resumed = 0
-        for order_id in ids:
+        # the orders in the cell first: their programs come from the program store, the new ones queue after them
+        in_cell = {i for i in ids if (r := self.book.get(i)) is not None and r.state in ("planned", "in_progress")}
+        for order_id in sorted(ids, key=lambda i: i not in in_cell):  # stable: the book's order within each
             rec = self.book.get(order_id)
             if rec is None or rec.order is None:
                 continue
@@ -254,10 +275,10 @@ class CellService:
                            code="restored", source="service")
 
     async def _replan(self, order_id: str, rec) -> None:  # noqa: ANN001
-        """Trajectories again for an order planned before a restart (deterministic); its shoes keep their progress."""
-        loop = asyncio.get_running_loop()
+        """The programs of an order planned before a restart (from the program store, else the workers again);
+        its shoes keep their progress."""
         try:
-            runs = await loop.run_in_executor(self._executor, self.planner.plan_order, rec.order)
+            runs = await self.planner.plan_order_async(rec.order)
         except PlanningError as e:
             self.book.set_state(order_id, "failed", f"after restart: {e}")
             return
@@ -287,9 +308,8 @@ class CellService:
         self.controller.cancel_order(order_id)
 
     async def _plan(self, order_id: str, rec) -> None:  # noqa: ANN001
-        loop = asyncio.get_running_loop()
         try:
-            runs = await loop.run_in_executor(self._executor, self.planner.plan_order, rec.order)
+            runs = await self.planner.plan_order_async(rec.order)  # the optimiser runs in the worker processes
         except asyncio.CancelledError:
             return
         except PlanningError as e:

@@ -5,6 +5,13 @@ command carries a `cmd_id`; when the device has carried it out (or failed to) it
 `P/io/<name>/ack` = `{"cmd_id", "command", "ok", "error", "applied"}`, where `applied`
 is what was actually done (a clipped set point, the storage used ...).
 Commands run one at a time in arrival order; a command for an unknown verb is refused.
+
+Exactly once: the `cmd_id` is the cell controller's name for one action of one shoe and
+stays the same when the command is sent again (a retry, or a restarted cell resuming its
+work). A device keeps a retentive journal of the ids it executed and answers a repeated id
+with the earlier result instead of acting again; a protocol adapter (`devices.live`) carries
+the id to its device unchanged (the robot line's `<id>`, the OPC UA request's `seq`), and
+`self.cmd_id` names the command an adapter's `execute` is carrying out.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ class Device(ABC):
         self._sub: zenoh.Subscriber | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self.commands_done = 0
+        self.cmd_id: str | None = None  # the command `execute` is carrying out
 
     # ------------------------------------------------------------------ contract
     @abstractmethod
@@ -89,6 +97,7 @@ class Device(ABC):
         while True:
             command, cmd = await self._queue.get()
             self.publish("command", command)
+            self.cmd_id = cmd.cmd_id
             try:
                 applied = await self.execute(command, dict(cmd.args))
                 ok, error = True, None
@@ -99,6 +108,8 @@ class Device(ABC):
             except Exception as e:  # noqa: BLE001 - a device never dies on one command
                 log.exception("%s %s", self.name, command)
                 applied, ok, error = {}, False, f"internal error: {e}"
+            finally:
+                self.cmd_id = None
             self.commands_done += 1
             self.publish("ack", {"cmd_id": cmd.cmd_id, "command": command, "ok": ok, "error": error,
                                  "applied": applied})

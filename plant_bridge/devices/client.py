@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import secrets
 from typing import Any
 
 import msgspec
@@ -39,6 +40,7 @@ class DeviceClient:
         self.devices = devices
         self.retries = retries
         self._ids = itertools.count(1)
+        self._nonce = secrets.token_hex(4)  # generated ids never repeat one of an earlier run (device journals)
         self._pending: dict[str, asyncio.Future[_Ack]] = {}
         self._subs: list[Any] = []
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -65,17 +67,19 @@ class DeviceClient:
             fut.set_result(ack)
 
     async def call(self, device: str, command: str, args: dict[str, Any] | None = None,
-                   timeout_s: float = 60.0, retries: int | None = None) -> dict[str, Any]:
+                   timeout_s: float = 60.0, retries: int | None = None, cmd_id: str | None = None) -> dict[str, Any]:
         """Send a command and wait (simulation clock) for its ack; retry once on time-out.
 
-        Returns what the device applied; raises DeviceError if it refused, DeviceTimeout if
-        it never answered (after the retries): never silently dropped.
+        `cmd_id` names the action (the same after a restart: the device carries it out once);
+        without it a fresh id is made. A retry goes out under the same id. Returns what the
+        device applied; raises DeviceError if it refused, DeviceTimeout if it never answered
+        (after the retries): never silently dropped.
         """
         assert self._loop is not None, "DeviceClient.start() first"
         args = dict(args or {})
         retries = self.retries if retries is None else retries
+        cmd_id = cmd_id or f"{device[:1]}{self._nonce}.{next(self._ids)}"
         for attempt in range(retries + 1):
-            cmd_id = f"{device[:1]}{next(self._ids)}"
             fut: asyncio.Future[_Ack] = self._loop.create_future()
             self._pending[cmd_id] = fut
             self.bus.put(self.bus.keys.cmd(device, command), Command(cmd_id=cmd_id, args=args, ts=self.bus.clock.now()))

@@ -1,8 +1,8 @@
 """The plant bridge: one adapter a device, on a Zenoh session of its own.
 
 `--live` runs it against the endpoints of `config/plant.toml`; `--sim` runs the very same
-adapters against the simulated servers (`devices.sim.plant`). Either way every signal and
-command crosses the device's own protocol.
+adapters against the simulated plant's process (`devices.sim.process`). Either way every
+signal and command crosses the device's own protocol.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from plant_bridge.keys import Keys
 from plant_bridge.session import Bus, open_session, zenoh_config
 from twin.cell import Cell
 
-__all__ = ["PlantBridge", "open_plant"]
+__all__ = ["PlantBridge"]
 
 log = logging.getLogger(__name__)
 
@@ -70,18 +70,3 @@ class PlantBridge:
         if self.session is not None and self._own_session:
             self.session.close()
             self.session = None
-
-
-def open_plant(mode: str, cell: Cell, clock: SimClock, connect: list[str], state_dir=None,  # noqa: ANN001, ANN201
-               session: zenoh.Session | None = None):
-    """The plant as the service meets it: `sim` starts the simulated servers plus the bridge, `live`
-    only the bridge, against `<config>/plant.toml`. Either has `await start()` and `await stop()`."""
-    if mode == "sim":
-        from plant_bridge.devices.sim.plant import SimPlant  # the simulated plant imports this package
-
-        return SimPlant(cell, clock, connect=connect, state_dir=state_dir, session=session)
-    if mode == "live":
-        from plant_bridge.devices.live.config import load_plant_config
-
-        return PlantBridge(cell, clock, connect, load_plant_config(cell.config_dir), session=session)
-    raise ValueError(f"mode must be 'sim' or 'live', got {mode!r}")

@@ -135,6 +135,7 @@ class LinkedDevice(Device):
             command, cmd = await self._queue.get()
             sig = (command, json.dumps(cmd.args, sort_keys=True, default=str))
             self.publish("command", command)
+            self.cmd_id = cmd.cmd_id
             try:
                 applied = await self.execute(command, dict(cmd.args))
                 ok, error = True, None
@@ -145,6 +146,8 @@ class LinkedDevice(Device):
                 if not hasattr(e, "message"):
                     log.exception("%s %s", self.name, command)
                 applied, ok, error = {}, False, message
+            finally:
+                self.cmd_id = None
             self.commands_done += 1
             for cmd_id in self._open.pop(sig, [cmd.cmd_id]):
                 self.publish("ack", {"cmd_id": cmd_id, "command": command, "ok": ok, "error": error,

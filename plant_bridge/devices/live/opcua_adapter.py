@@ -8,7 +8,9 @@ the request/ack handshake (`devices.sim.opcua_server` documents it): write
 `{"seq","command","args"}` to the request node, wait for the ack node to carry that `seq`.
 
 When the link drops, the pending command waits and is written again on the next
-connection (a server that survived runs a `seq` once; a restarted one runs it afresh).
+connection under the same `seq` (the cell's `cmd_id`): the device runs a `seq` once, and a
+device that keeps a retentive journal (the simulated ones do) answers it again after a
+power cycle instead of running it afresh.
 A restarted server (its ServerStatus.StartTime changed) first gets the latched set points
 replayed (`latched` in `plant.toml`): the last roller speeds, suction, sponge, spray.
 """
@@ -188,12 +190,14 @@ class OpcUaAdapter(LinkedDevice):
         if fut is not None and not fut.done():
             fut.set_result(ack)
 
-    async def _roundtrip(self, command: str, args: dict[str, Any], direct_s: float | None = None) -> dict[str, Any]:
+    async def _roundtrip(self, command: str, args: dict[str, Any], direct_s: float | None = None,
+                         seq: str | None = None) -> dict[str, Any]:
         """Write the request, wait for its ack; across link drops, until it is answered.
 
-        `direct_s`: write once on the link being set up, and wait at most that long (replays).
+        `seq`: the cell's cmd_id (the device runs an id once); `direct_s`: write once on the link
+        being set up, and wait at most that long (replays, under a new seq each).
         """
-        seq = f"{self._nonce}-{next(self._seq)}"
+        seq = seq or f"{self._nonce}-{next(self._seq)}"
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
         self._waiting[seq] = fut
         request = json.dumps({"seq": seq, "command": command, "args": args})
@@ -222,7 +226,7 @@ class OpcUaAdapter(LinkedDevice):
             self._waiting.pop(seq, None)
 
     async def execute(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
-        ack = await self._roundtrip(command, args)
+        ack = await self._roundtrip(command, args, seq=self.cmd_id)
         if not ack.get("ok"):
             raise DeviceError(self.name, command, str(ack.get("error") or "refused"))
         applied = ack.get("applied") or {}

@@ -161,8 +161,9 @@ class RobotLineAdapter(LinkedDevice):
         # ACK, BUSY, PONG: the line is alive (_last_rx), nothing else to do
 
     # ------------------------------------------------------------------ commands
-    async def _line_command(self, verb: str, args: dict[str, Any]) -> Any:
-        cid = f"{self._nonce}.{next(self._ids)}"
+    async def _line_command(self, verb: str, args: dict[str, Any], cid: str | None = None) -> Any:
+        """One command over the line under `cid` (the cell's cmd_id: the controller runs an id once)."""
+        cid = cid or f"{self._nonce}.{next(self._ids)}"
         fut: asyncio.Future[tuple[bool, Any]] = asyncio.get_running_loop().create_future()
         self._pending[cid] = _Pending(verb, args, fut)
         try:
@@ -179,7 +180,7 @@ class RobotLineAdapter(LinkedDevice):
     async def execute(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
         if command == "upload":
             return await self._upload(args)
-        result = await self._line_command(command, args)
+        result = await self._line_command(command, args, self.cmd_id)
         return dict(result) if isinstance(result, dict) else {"value": result}
 
     async def _upload(self, args: dict[str, Any]) -> dict[str, Any]:

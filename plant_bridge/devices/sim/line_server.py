@@ -15,9 +15,12 @@ ASCII, one message per line ending in `\\n`; the payload after the keyword is JS
                                             STAT <signal> <json value>  whenever a status changes
                                             ERR <json reason>        a line it could not read
 
-`<id>` is the bridge's token for one command ([A-Za-z0-9._-]{1,64}). The controller keeps
-running a command when the line drops, and keeps the results of its last 256 commands, so
-a bridge that reconnects asks QUERY for what it was waiting for instead of sending it twice.
+`<id>` is the cell's id for one command ([A-Za-z0-9._-]{1,128}; the cell controller's `cmd_id`).
+The controller keeps running a command when the line drops, and keeps every result in its
+retentive journal (`devices.sim.journal`), so a bridge that reconnects asks QUERY for what it
+was waiting for, and a command sent again under the same id (by a restarted cell) is answered
+with its first result instead of being carried out twice. A command the controller was running
+when it lost power is UNKNOWN to QUERY (send it again) and is resumed where it stopped.
 """
 
 from __future__ import annotations
@@ -27,18 +30,15 @@ import json
 import logging
 import re
 import time
-from collections import OrderedDict
 from typing import Any
 
 from plant_bridge.devices.sim.base import SimDevice
-from plant_bridge.errors import DeviceError
 from plant_bridge.tasks import cancel_and_wait
 
 __all__ = ["RobotLineServer", "ID_RE"]
 
 log = logging.getLogger(__name__)
-ID_RE = re.compile(r"[A-Za-z0-9._-]{1,64}")
-_KEEP_RESULTS = 256
+ID_RE = re.compile(r"[A-Za-z0-9._-]{1,128}")
 
 
 class RobotLineServer:
@@ -50,8 +50,7 @@ class RobotLineServer:
         self._server: asyncio.base_events.Server | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._queue: asyncio.Queue[tuple[str, str, dict[str, Any]]] = asyncio.Queue()
-        self._known: set[str] = set()  # queued or running
-        self._results: OrderedDict[str, str] = OrderedDict()  # id -> the DONE/FAIL line
+        self._known: set[str] = set()  # queued or running in this power cycle
         self._tasks: list[asyncio.Task[None]] = []
         self._refuse_until = 0.0
         self.connections = 0
@@ -77,6 +76,9 @@ class RobotLineServer:
             except (TimeoutError, Exception):  # noqa: BLE001
                 pass
             self._server = None
+
+    def has_peer(self) -> bool:
+        return self._writer is not None and not self._writer.is_closing()
 
     def drop(self, down_s: float) -> None:
         """Cut the line (fault injection): the peer is disconnected and refused for `down_s` wall seconds."""
@@ -133,8 +135,9 @@ class RobotLineServer:
             self._send("SYNCED")
         elif word == "QUERY":
             cid = rest.strip()
-            if cid in self._results:
-                self._send(self._results[cid])
+            done = self._result_line(cid)
+            if done is not None:
+                self._send(done)
             elif cid in self._known:
                 self._send(f"BUSY {cid}")
             else:
@@ -157,8 +160,9 @@ class RobotLineServer:
         except ValueError as e:
             self._finish(cid, f"FAIL {cid} {json.dumps(f'bad arguments: {e}')}")
             return
-        if cid in self._results:
-            self._send(self._results[cid])  # sent twice: answer again, run once
+        done = self._result_line(cid)
+        if done is not None:
+            self._send(done)  # sent twice: answer again, run once
             return
         if cid in self._known:
             self._send(f"BUSY {cid}")
@@ -170,23 +174,21 @@ class RobotLineServer:
     async def _commands(self) -> None:
         while True:
             cid, verb, args = await self._queue.get()
-            self.device.executing = verb
-            try:
-                applied = await self.device.execute(verb, args)
-                line = f"DONE {cid} {json.dumps(applied)}"
-            except DeviceError as e:
-                line = f"FAIL {cid} {json.dumps(e.message)}"
-            except Exception as e:  # noqa: BLE001 - the controller never dies on one command
-                log.exception("robot %s", verb)
-                line = f"FAIL {cid} {json.dumps(f'internal error: {e}')}"
-            finally:
-                self.device.executing = None
-            self.device.commands_done += 1
-            self._finish(cid, line)
+            ok, result = await self.device.run_command(cid, verb, args)
+            self._known.discard(cid)
+            self._send(_line(cid, ok, result))
+
+    def _result_line(self, cid: str) -> str | None:
+        """The DONE/FAIL line of a command the journal holds as finished, else None."""
+        entry = self.device.journal.lookup(self.device.name, cid)
+        if entry is None or entry.state not in ("done", "failed"):
+            return None
+        return _line(cid, entry.state == "done", entry.result)
 
     def _finish(self, cid: str, line: str) -> None:
         self._known.discard(cid)
-        self._results[cid] = line
-        while len(self._results) > _KEEP_RESULTS:
-            self._results.popitem(last=False)
         self._send(line)
+
+
+def _line(cid: str, ok: bool, result: Any) -> str:
+    return f"{'DONE' if ok else 'FAIL'} {cid} {json.dumps(result)}"

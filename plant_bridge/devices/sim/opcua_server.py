@@ -13,8 +13,10 @@ Address space, in the namespace `urn:finishing-cell:sim:<device>` (string node i
 
 The handshake: the client writes a request with a new `seq`; the device runs requests one
 at a time in arrival order and writes the ack with the same `seq` when done. A request
-whose `seq` it is already running, or has just acknowledged, is not run again (a client
-that reconnects simply writes its pending request once more). As in a PLC there are no
+whose `seq` it is already running, or has ever acknowledged (its retentive journal,
+`devices.sim.journal`, survives a power cycle), is not run again: a client that reconnects
+simply writes its pending request once more, and a restarted cell that sends a command again
+under the same `seq` (its `cmd_id`) gets the first ack. As in a PLC there are no
 nulls: a null signal (no shoe at the transfer, no wax) is the empty String. A value that
 is neither a number, a boolean nor a string is JSON in a String.
 """
@@ -30,7 +32,6 @@ from asyncua import Server, ua
 from asyncua.common.callback import CallbackType, ServerItemCallback
 
 from plant_bridge.devices.sim.base import SimDevice
-from plant_bridge.errors import DeviceError
 from plant_bridge.tasks import cancel_and_wait
 
 __all__ = ["OpcUaDeviceServer", "to_variant", "namespace_uri"]
@@ -76,7 +77,7 @@ class OpcUaDeviceServer:
         self._dirty = asyncio.Event()
         self._requests: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
         self._running_seq: Any = None
-        self._last_ack: dict[str, Any] | None = None
+        self._queued: set[str] = set()
         self._tasks: list[asyncio.Task[None]] = []
         self.requests_seen = 0
 
@@ -191,39 +192,45 @@ class OpcUaDeviceServer:
                                        "applied": {}})
                 continue
             self.requests_seen += 1
-            if req["seq"] == self._running_seq:
-                continue  # already running: its ack will come
-            if self._last_ack is not None and req["seq"] == self._last_ack.get("seq"):
-                await self._write_ack(self._last_ack)  # done already: the same ack again
+            if req["seq"] == self._running_seq or str(req["seq"]) in self._queued:
+                continue  # already running or queued: its ack will come
+            done = self._journaled_ack(req)
+            if done is not None:
+                await self._write_ack(done)  # done already (this power cycle or before): the same ack again
                 continue
+            self._queued.add(str(req["seq"]))
             self._requests.put_nowait(req)
 
     async def _commands(self) -> None:
         while True:
             req = await self._requests.get()
-            if self._last_ack is not None and req["seq"] == self._last_ack.get("seq"):
+            seq = str(req["seq"])
+            self._queued.discard(seq)
+            done = self._journaled_ack(req)
+            if done is not None:
+                await self._write_ack(done)
                 continue
             self._running_seq = req["seq"]
             await self._busy.write_value(True)
             command, args = req["command"], req.get("args") or {}
-            self.device.executing = command
-            try:
-                applied = await self.device.execute(command, dict(args) if isinstance(args, dict) else {})
-                ack = {"seq": req["seq"], "command": command, "ok": True, "error": None, "applied": applied}
-            except DeviceError as e:
-                ack = {"seq": req["seq"], "command": command, "ok": False, "error": e.message, "applied": {}}
-            except Exception as e:  # noqa: BLE001 - a device never dies on one command
-                log.exception("%s %s", self.name, command)
-                ack = {"seq": req["seq"], "command": command, "ok": False, "error": f"internal error: {e}",
-                       "applied": {}}
-            finally:
-                self.device.executing = None
-            self.device.commands_done += 1
+            ok, result = await self.device.run_command(seq, command, dict(args) if isinstance(args, dict) else {})
             await self._flush()  # the signals the command changed go out before its ack
-            self._last_ack = ack
             self._running_seq = None
-            await self._write_ack(ack)
+            await self._write_ack(_ack(req["seq"], command, ok, result))
             await self._busy.write_value(False)
+
+    def _journaled_ack(self, req: dict[str, Any]) -> dict[str, Any] | None:
+        """The ack of a request the device's retentive journal holds as finished, else None."""
+        entry = self.device.journal.lookup(self.device.name, str(req["seq"]))
+        if entry is None or entry.state not in ("done", "failed"):
+            return None
+        return _ack(req["seq"], entry.verb, entry.state == "done", entry.result)
 
     async def _write_ack(self, ack: dict[str, Any]) -> None:
         await self._ack.write_value(ua.Variant(json.dumps(ack), ua.VariantType.String))
+
+
+def _ack(seq: Any, command: str, ok: bool, result: Any) -> dict[str, Any]:
+    if ok:
+        return {"seq": seq, "command": command, "ok": True, "error": None, "applied": result}
+    return {"seq": seq, "command": command, "ok": False, "error": str(result), "applied": {}}

@@ -138,7 +138,11 @@ class SimPlc(SimDevice):
             stroke = float(args.get("stroke_mm", amount / per_mm) or 0.0)
             if not 0.0 < stroke <= max_stroke:
                 raise self.refuse(command, f"stroke must be in (0, {max_stroke}] mm, got {stroke:.2f}")
-            self.physics.dose_cream(stroke * per_mm)
+            dosed = self.resume is not None and self.cmd_id is not None and self.journal.recorded("cream_ml",
+                                                                                                  self.cmd_id)
+            if not dosed:  # a dose the PLC began before it lost power was given: never twice
+                self.record("cream_ml", self.floor.gripper, args.get("cream"), stroke * per_mm)
+                self.physics.dose_cream(stroke * per_mm)
             await self.clock.sleep(0.5 + stroke * 0.05)
             return {"amount_ml": stroke * per_mm, "stroke_mm": stroke}
         if command == "sponge":

@@ -70,13 +70,16 @@ class SimRobot(SimDevice):
                 self.publish("joints", self.q.tolist())
 
     # ------------------------------------------------------------------ motion
-    async def _follow(self, times: np.ndarray, Q: np.ndarray) -> None:
-        """Play a sampled joint trajectory on the simulation clock, publishing the joints."""
+    async def _follow(self, times: np.ndarray, Q: np.ndarray, reached: Callable[[int], None] | None = None) -> None:
+        """Play a sampled joint trajectory on the simulation clock, publishing the joints.
+
+        `reached(i)` hears the index of the last sample passed (a path's progress, kept retentive)."""
         if len(times) == 0:
             return
         t_start = self.clock.elapsed()
         period_wall = max(1.0 / (self.io_rate_hz * self.clock.time_scale), 1.0 / self.max_wall_rate_hz)
         T = float(times[-1])
+        last = -1
         while True:
             t = self.clock.elapsed() - t_start
             if t >= T:
@@ -84,6 +87,11 @@ class SimRobot(SimDevice):
             q = np.array([np.interp(t, times, Q[:, j]) for j in range(6)])
             self.q = q
             self.publish("joints", q.tolist())
+            if reached is not None:
+                i = int(np.searchsorted(times, t, side="right")) - 1
+                if i != last:
+                    last = i
+                    reached(i)
             await asyncio.sleep(min(period_wall, self.clock.wall(T - t)))
         self.q = Q[-1].copy()
         self.floor.joints = self.q.tolist()
@@ -125,6 +133,11 @@ class SimRobot(SimDevice):
 
     async def _take(self, args: dict[str, Any]) -> dict[str, Any]:
         place = self._place_name("take", args.get("source"), args.get("storage"))
+        expected = args.get("shoe_id")
+        if self.resume is not None and expected and self.floor.gripper == expected:
+            # the power failed after the grip: the shoe is in the gripper, only the lift is left
+            await self._move_to(self.taught.place(place).q_approach, 0.3)
+            return {"shoe_id": expected, "from": place}
         if self.floor.gripper is not None:
             raise self.refuse("take", f"the gripper already holds {self.floor.gripper}")
         if place == "transfer":
@@ -133,7 +146,6 @@ class SimRobot(SimDevice):
             shoe = self.floor.storages.get(int(place.split(":")[1]))
         if shoe is None:
             raise self.refuse("take", f"there is no shoe at {place}")
-        expected = args.get("shoe_id")
         if expected and expected != shoe:
             raise self.refuse("take", f"{place} holds {shoe}, not {expected}")
         p = self.taught.place(place)
@@ -153,6 +165,11 @@ class SimRobot(SimDevice):
     async def _put(self, args: dict[str, Any]) -> dict[str, Any]:
         place = self._place_name("put", args.get("target"), args.get("storage"))
         shoe = self.floor.gripper
+        expected = args.get("shoe_id")
+        if self.resume is not None and shoe is None and expected and self._at(place, expected):
+            # the power failed after the release: the shoe is where it was put, only the retreat is left
+            await self._move_to(self.taught.place(place).q_approach, 0.3)
+            return {"shoe_id": expected, "to": place}
         if shoe is None:
             raise self.refuse("put", "the gripper holds no shoe")
         if place.startswith("storage:") and self.floor.storages.get(int(place.split(":")[1])) is not None:
@@ -169,10 +186,16 @@ class SimRobot(SimDevice):
             self.floor.storages[int(place.split(":")[1])] = shoe
             location = place
         self.floor.changed("storages")
+        self.record("put", shoe, place)
         self.publish("holding", None)
         self.publish("placed", {"shoe_id": shoe, "location": location})
         await self._move_to(p.q_approach, 0.3)
         return {"shoe_id": shoe, "to": place}
+
+    def _at(self, place: str, shoe: str) -> bool:
+        if place == "transfer":
+            return shoe in self.floor.finished
+        return self.floor.storages.get(int(place.split(":")[1])) == shoe
 
     def _load(self, command: str, name: Any) -> dict[str, Any]:
         if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
@@ -215,21 +238,28 @@ class SimRobot(SimDevice):
             # the felt the shoe meets: commanded depth, plus what the cell's idea of the radius misses
             believed = float(now_r if now_r is not None else self.cell.tool(tool).radius_mm)
             depth = max(0.0, depth + self.true_radius_mm(tool) - believed)
-        await self._move_to(q_path[0])
+        # a pass the power cut short goes on from the last point the controller kept, not from the start
+        first = int((self.resume or {}).get("point", 0))
+        first = min(max(first, 0), len(q_path) - 1)
+        if first:
+            self.record("pass-resumed", self.floor.gripper, f"{name}@{first}")
+        rest = q_path[first:]
+        await self._move_to(rest[0])
         self.publish("tool", tool)
         self.floor.contact = (tool, depth)
         self.floor.changed("contact")
         t0 = time.monotonic()
         try:
-            flanges = [self.robot.fk(q) for q in q_path]
-            times = path_times(self.robot, q_path, flanges, module.speed_mm_s / 1000.0)
-            await self._follow(times, q_path)
+            flanges = [self.robot.fk(q) for q in rest]
+            times = path_times(self.robot, rest, flanges, module.speed_mm_s / 1000.0)
+            await self._follow(times, rest, reached=lambda i: self.note_progress({"point": first + i}))
         finally:
             self.floor.contact = None
             self.floor.changed("contact")
             self.publish("tool", None)
+        self.record("pass", self.floor.gripper, str(name), float(len(q_path) - first))
         return {"module": name, "points": len(q_path), "duration_s": float(times[-1]),
-                "depth_mm": round(depth, 3), "wall_s": time.monotonic() - t0}
+                "depth_mm": round(depth, 3), "wall_s": time.monotonic() - t0, "resumed_at": first}
 
     def _shift_along_contact(self, Q: np.ndarray, tool: str, toward_m: float) -> np.ndarray:
         """Each point moved `toward_m` along the tool's contact direction into the tool (shoe follows the TCP)."""

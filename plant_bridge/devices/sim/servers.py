@@ -20,6 +20,7 @@ from plant_bridge.clock import SimClock
 from plant_bridge.devices.live.config import PlantConfig
 from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.ftp_server import ModuleFtpServer
+from plant_bridge.devices.sim.journal import CommandJournal
 from plant_bridge.devices.sim.line_server import RobotLineServer
 from plant_bridge.devices.sim.opcua_server import OpcUaDeviceServer
 from plant_bridge.devices.sim.plc import SimPlc
@@ -54,8 +55,10 @@ class SimPorts:
 
 class SimServers:
     def __init__(self, cell: Cell, clock: SimClock, template: PlantConfig, floor: Floor,
-                 modules_dir: Path | None = None, ports: SimPorts | None = None, host: str = "127.0.0.1") -> None:
+                 modules_dir: Path | None = None, ports: SimPorts | None = None, host: str = "127.0.0.1",
+                 journal: CommandJournal | None = None) -> None:
         self.cell = cell
+        self.journal = journal if journal is not None else CommandJournal()  # retentive when given a file
         self.clock = clock
         self.template = template
         self.floor = floor
@@ -91,6 +94,8 @@ class SimServers:
                               true_radius_mm=self._true_radius_mm)
         self.plc = SimPlc(self.clock, self.floor, self.cell, self.physics)
         self.scada = SimScada(self.clock, self.floor, line_delay_s=float(self.cell.sim.get("line_delay_s", 4.0)))
+        for dev in (self.robot, self.plc, self.scada):
+            dev.journal = self.journal
         rc = self.template.robot
         self.ftp = ModuleFtpServer(self.modules_dir, self.host, self.ports.robot_ftp, rc.ftp_user, rc.ftp_password)
         self.ftp.start()
@@ -132,6 +137,7 @@ class SimServers:
         log.warning("fault: PLC restart (%.1f s down)", down_s)
         await self.plc_server.stop()
         self.plc = self.plc.restarted()
+        self.plc.journal = self.journal  # retentive memory survives the power cycle
         await asyncio.sleep(down_s)
         self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC")
         await self.plc_server.start()
