@@ -29,6 +29,7 @@ __all__ = [
     "Gripper",
     "ZenohSettings",
     "Motion",
+    "PlannerSettings",
     "Cell",
     "default_config_dir",
     "load_cell",
@@ -184,6 +185,13 @@ class Motion:
 
 
 @dataclass(frozen=True)
+class PlannerSettings:
+    """`[planner]`: the optimiser's worker processes (`workers = 0`: one a spare core, max(1, cores - 1))."""
+
+    workers: int = 0
+
+
+@dataclass(frozen=True)
 class Cell:
     """The whole cell as configured. Build it with `load_cell`."""
 
@@ -204,6 +212,7 @@ class Cell:
     plans_dir: Path
     fmus_config: Mapping[str, Any]
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
 
     @property
     def key_prefix(self) -> str:
@@ -417,7 +426,18 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         plans_dir=cdir / str(c.get("plans", "plans")),
         fmus_config=fmus_config,
         raw=raw,
+        planner=_planner(raw.get("planner", {}), f"{where} [planner]"),
     )
+
+
+def _planner(d: Mapping[str, Any], where: str) -> PlannerSettings:
+    try:
+        workers = int(d.get("workers", 0))
+    except (TypeError, ValueError):
+        raise ConfigError(where, "workers must be a whole number (0: one a spare core)") from None
+    if workers < 0:
+        raise ConfigError(where, f"workers must be 0 (one a spare core) or more, not {workers}")
+    return PlannerSettings(workers=workers)
 
 
 def T_from_quat_pos(quaternion: tuple[float, ...], position: tuple[float, ...]) -> np.ndarray:

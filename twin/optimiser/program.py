@@ -17,10 +17,12 @@ points, `twin.optimiser.variable_tcp`), with the confdata of the optimised joint
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.metadata
 import json
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +51,10 @@ __all__ = [
     "shoe_key",
     "module_name",
     "program_cache_key",
+    "calibration_digest",
+    "code_version",
+    "source_digest",
+    "mesh_digest",
     "optimise_paths",
 ]
 
@@ -76,6 +82,65 @@ def module_name(shoe_key: str, step_index: int, path: str) -> str:
     return f"{base[: RAPID_NAME_MAX - 7]}_{digest}"
 
 
+# The sources a program depends on (paths relative to `twin/`): a change to any of them is a new code version.
+_CODE_SOURCES = ("optimiser/**/*.py", "templates*.py", "templates/**/*.py", "shoes*.py", "shoes/**/*.py",
+                 "robot*.py", "robot/**/*.py", "urdf*.py", "opw.py", "geometry.py", "rapid*.py", "taught.py",
+                 "paths.py", "trajectory.py", "cell.py")
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """The package's version and a sha256 of the twin's sources a program depends on: `0.1.0+<12 hex>`."""
+    try:
+        version = importlib.metadata.version("finishing-cell")
+    except importlib.metadata.PackageNotFoundError:
+        version = "0+unknown"
+    return f"{version}+{source_digest(Path(__file__).resolve().parent.parent)[:12]}"
+
+
+def source_digest(root: Path) -> str:
+    """sha256 (hex) of the sources under `root` (the `twin` package folder) that programs depend on."""
+    h = hashlib.sha256()
+    files = sorted({f for pattern in _CODE_SOURCES for f in root.glob(pattern) if f.is_file()})
+    for f in files:
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=256)
+def _file_digest(path: str, size: int, mtime_ns: int) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def mesh_digest(mesh_path: str | Path) -> list[Any]:
+    """[resolved path, sha256 of the content] of a mesh file (content None when it cannot be read)."""
+    p = Path(mesh_path).resolve()
+    try:
+        st = p.stat()
+        digest: str | None = _file_digest(str(p), st.st_size, st.st_mtime_ns)
+    except OSError:
+        digest = None
+    return [str(p), digest]
+
+
+def _tool_calibration(cell: Cell, names: Iterable[str]) -> dict[str, Any]:
+    return {name: {"params": dict(cell.tool(name).params),
+                   "machine": cell.machine(cell.tool(name).machine).pose.to_dict()}
+            for name in sorted(set(names))}
+
+
+def calibration_digest(cell: Cell) -> str:
+    """sha256 (hex) of every tool's parameters and every machine's pose: the obstacles a program was checked among."""
+    doc = {"tools": _tool_calibration(cell, cell.tools),
+           "machines": {n: m.pose.to_dict() for n, m in sorted(cell.machines.items())},
+           "transfer": cell.transfer.to_dict()}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def program_cache_key(
     cell: Cell,
     model: str,
@@ -84,25 +149,27 @@ def program_cache_key(
     plan_hash: str,
     mesh_path: str | Path | None = None,
     method: str = "paper",
+    *,
+    tools: Iterable[str] | None = None,
+    steps: Any = None,
 ) -> str:
-    """sha256 (hex) of everything a shoe's program depends on, for the service's cache.
+    """sha256 (hex) of everything a shoe's program depends on, for the service's cache and program store.
 
-    (model, size, side, plan hash, tool calibration): the shoe model's table, the mesh
-    file (path, size and modification time), every tool's parameters and its machine's
-    pose (a calibrated radius or a moved machine changes the key), the gripper, the
-    robot's configuration and the method.
+    The shoe model's table, size, side, the plan's hash, the mesh file (resolved path and
+    content hash), the tools the program works with (`tools`; None: every tool) with their
+    parameters (a calibrated radius) and their machines' poses, the gripper, the robot's
+    configuration, the method, the step descriptions the optimiser gets (`steps`, any
+    JSON-able value) and the code version (`code_version`). The other tools and machines
+    are obstacles only: a program whose key matches was made among them as they were then
+    (`calibration_digest` tells whether to check it again in the twin).
     """
-    mesh = None
-    if mesh_path is not None:
-        p = Path(mesh_path)
-        st = p.stat() if p.exists() else None
-        mesh = [str(p.resolve()), st.st_size if st else None, st.st_mtime_ns if st else None]
-    tools = {name: {"params": dict(t.params), "machine": cell.machine(t.machine).pose.to_dict()}
-             for name, t in sorted(cell.tools.items())}
+    mesh = mesh_digest(mesh_path) if mesh_path is not None else None
     doc = {
         "model": model, "table": {k: v for k, v in cell.shoe_model(model).items() if not str(k).startswith("_")},
-        "size": float(size_eu), "side": side, "plan": plan_hash, "mesh": mesh, "method": method, "tools": tools,
-        "gripper": cell.gripper.shoe_in_flange.to_dict(), "robot": cell.robot_config,
+        "size": float(size_eu), "side": side, "plan": plan_hash, "mesh": mesh, "method": method,
+        "tools": _tool_calibration(cell, cell.tools if tools is None else tools),
+        "gripper": cell.gripper.shoe_in_flange.to_dict(), "robot": cell.robot_config, "steps": steps,
+        "code": code_version(),
     }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
