@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Install everything the tests need into .venv, then run the whole suite.
+# Install everything the tests need into .venv (versions from requirements/constraints.txt), then run the suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # Headless Chromium for the operators' page test (Debian's package; playwright drives it as it is).
@@ -9,6 +9,6 @@ fi
 python3 -m venv .venv
 . .venv/bin/activate
 python -m pip install --quiet --upgrade pip
-python -m pip install --quiet -e '.[test]'
+python -m pip install --quiet -e '.[test]' -c requirements/constraints.txt
 ruff check .
 python -m pytest -q "$@"

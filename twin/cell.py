@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.defaults import shipped_dir
 from twin.errors import ConfigError, UnknownName
 from twin.geometry import Pose, frame_from_z, quat_to_matrix, transform
 
@@ -37,11 +38,11 @@ __all__ = [
 
 
 def default_config_dir() -> Path:
-    """`$FINISHING_CELL_CONFIG`, else the `config/` folder beside the packages."""
+    """`$FINISHING_CELL_CONFIG`, else the checkout's top-level `config/`, else the copy inside the wheel."""
     env = os.environ.get("FINISHING_CELL_CONFIG")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "config"
+    return shipped_dir("config")
 
 
 def _vec(d: Mapping[str, Any], key: str, where: str, n: int = 3) -> tuple[float, ...]:

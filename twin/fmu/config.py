@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from twin.defaults import shipped_dir
 from twin.errors import ConfigError
 
 __all__ = ["UnitConfig", "FmusConfig", "UNIT_NAMES", "default_sources_dir", "default_cache_dir"]
@@ -19,8 +20,8 @@ Scalar = float | int | bool
 
 
 def default_sources_dir() -> Path:
-    """The repository's `fmus/` folder, beside the `twin` package."""
-    return Path(__file__).resolve().parent.parent.parent / "fmus"
+    """The checkout's top-level `fmus/` folder, else the copy inside the wheel."""
+    return shipped_dir("fmus")
 
 
 def default_cache_dir() -> Path:
