@@ -3,7 +3,9 @@
 Every reported joint vector of a feasible path puts the target on the TCP within 0.5 mm
 and turns the normal against the TCP's z within 1 degree, inside the joint limits
 (`check_report`, with pinocchio's forward kinematics); every infeasible path says at
-which point, what binds and what to try.
+which point, what binds and what to try. Every program is also checked against an oracle of its
+own (tests/fk_oracle.py: an independent forward kinematics, cell.toml's frames, the RAPID
+modules read as a controller would, the mesh's own geometry), which uses only the joints.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.fk_oracle import program_breaches
 from twin.cell import Cell, load_cell
 from twin.optimiser import StepSpec, check_report, optimise_paths
 from twin.paths import ProjectedPath
 from twin.robot import Robot, load_robot
+from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
 EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "freeform.stl"
@@ -46,8 +50,11 @@ def _steps(paths: dict[str, ProjectedPath], tools: tuple[tuple[str, float | None
     return [StepSpec(i, "x", tool, force, tuple(paths.values())) for i, (tool, force) in enumerate(tools)]
 
 
-def _check_program(program, robot: Robot) -> None:  # noqa: ANN001 - a ShoeProgram
+def _check_program(program, robot: Robot, steps: list[StepSpec] | None = None, mesh=None) -> None:  # noqa: ANN001
+    """`program` a ShoeProgram; with `steps` and the shoe's `mesh`, also against the independent oracle."""
     assert check_report(program.report, robot) == []
+    if steps is not None:
+        assert program_breaches(program.report, program.modules, steps, mesh) == []
     for r in program.paths.values():
         if r.feasible:
             assert np.all(np.isfinite(r.q))
@@ -66,8 +73,9 @@ def test_every_template_on_sizes_35_to_48_both_sides_meets_the_contract(cell: Ce
         side = ("left", "right")[k % 2]
         tool = TOOLS[k % len(TOOLS)]
         paths = project_all(cell, "oxford", size, side)
-        program = optimise_paths(cell, robot, "oxford", size, side, _steps(paths, (tool,)))
-        _check_program(program, robot)
+        steps = _steps(paths, (tool,))
+        program = optimise_paths(cell, robot, "oxford", size, side, steps)
+        _check_program(program, robot, steps, shoe_mesh(cell, "oxford", size, side))
         for (_, name), r in program.paths.items():
             seen.add((name, r.tool))
             if (name, r.tool) in FEASIBLE:
@@ -78,8 +86,9 @@ def test_every_template_on_sizes_35_to_48_both_sides_meets_the_contract(cell: Ce
 
 def test_a_free_form_mesh_meets_the_contract_and_says_why_not(cell: Cell, robot: Robot) -> None:
     paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH)
-    program = optimise_paths(cell, robot, "oxford", 42, "right", _steps(paths, TOOLS), mesh_path=EXAMPLE_MESH)
-    _check_program(program, robot)
+    steps = _steps(paths, TOOLS)
+    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
+    _check_program(program, robot, steps, shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH))
     feasible = [r for r in program.paths.values() if r.feasible]
     infeasible = [r for r in program.paths.values() if not r.feasible]
     assert len(feasible) >= 6 and infeasible
@@ -121,6 +130,6 @@ def test_the_dls_baseline_reports_like_the_others(cell: Cell, robot: Robot) -> N
     paths = project_all(cell, "oxford", 42, "right", names=["toe", "heel"])
     steps = [StepSpec(0, "polish", "soft-brush", 25.0, (paths["toe"], paths["heel"]))]
     program = optimise_paths(cell, robot, "oxford", 42, "right", steps, method="dls")
-    _check_program(program, robot)
+    _check_program(program, robot, steps, shoe_mesh(cell, "oxford", 42, "right"))
     assert all(r.method == "dls" for r in program.paths.values())
     assert any(r.feasible for r in program.paths.values())

@@ -1,0 +1,113 @@
+"""Optimised paths against an oracle of their own (tests/fk_oracle.py), not the report's fields.
+
+The oracle's forward kinematics is written from the IRB 2400/16's public facts with plain numpy
+rotations and checked here on ABB's zero pose and signs; the cell's frames come straight from
+cell.toml; the contact is checked against the shoe mesh's own geometry (trimesh). From the
+optimiser's output only the joints and the RAPID modules are used.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.fk_oracle import fk, program_breaches, rot, surface_samples
+from twin.cell import Cell, load_cell
+from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
+from twin.robot import Robot, load_robot
+from twin.shoes import shoe_mesh
+from twin.templates import project_all
+
+EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "freeform.stl"
+
+
+@pytest.fixture(scope="module")
+def cell() -> Cell:
+    return load_cell()
+
+
+@pytest.fixture(scope="module")
+def robot(cell: Cell) -> Robot:
+    return load_robot(cell)
+
+
+def test_the_oracle_has_abbs_zero_pose_and_signs() -> None:
+    T = fk([0.0] * 6)
+    assert np.allclose(T[:3, 3], [0.940, 0.0, 1.455], atol=1e-12)  # ABB's catalogue: tool0 at zero
+    assert np.allclose(T[:3, 2], [1.0, 0.0, 0.0]) and np.allclose(T[:3, 0], [0.0, 0.0, -1.0])  # tool0
+    a = math.radians(30.0)
+    # joint 1 counter-clockwise from above: the flange swings towards +y, at the same radius and height
+    p = fk([a, 0, 0, 0, 0, 0])[:3, 3]
+    assert np.allclose(p, [0.940 * math.cos(a), 0.940 * math.sin(a), 1.455])
+    # joint 2 tilts the upper arm forward: the elbow (0.705 m above joint 2) moves to +x and down
+    p = fk([0, a, 0, 0, 0, 0])[:3, 3]
+    wrist = np.array([0.100, 0.0, 0.615]) + rot("y", a) @ np.array([0.840, 0.0, 0.840])
+    assert np.allclose(p, wrist) and p[0] > 0.940 and p[2] < 1.455
+    # joint 3 tilts the forearm down: the flange drops, about the elbow
+    p = fk([0, 0, a, 0, 0, 0])[:3, 3]
+    assert np.allclose(p, np.array([0.100, 0.0, 1.320]) + rot("y", a) @ np.array([0.840, 0.0, 0.135]))
+    assert p[2] < 1.455
+    # joint 5 tilts the flange down; joint 4 and joint 6 turn about the forearm's axis
+    assert fk([0, 0, 0, 0, a, 0])[2, 2] == pytest.approx(-math.sin(a))
+    assert np.allclose(fk([0, 0, 0, a, 0, 0])[:3, 3], [0.940, 0.0, 1.455])
+    assert np.allclose(fk([0, 0, 0, 0, 0, a])[:3, 0], rot("x", a) @ [0.0, 0.0, -1.0])
+    # a wrist turn about an axis that is the flange's own axis leaves the flange's z alone
+    assert np.allclose(fk([0, 0, 0, a, 0, -a])[:3, :3], np.eye(3) @ fk([0.0] * 6)[:3, :3])
+
+
+def _steps(paths: dict) -> list[StepSpec]:  # noqa: ANN401 - ProjectedPath by name
+    return [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"], paths["vamp"])),
+            StepSpec(1, "cream", "sponge", None, (paths["toe"], paths["heel"])),
+            StepSpec(2, "spray", "spray-gun", None, (paths["toe"], paths["quarter"], paths["vamp"])),
+            StepSpec(3, "polish", "soft-brush", 25.0, (paths["toe"],), orientation_tolerance_deg=0.5)]
+
+
+@pytest.fixture(scope="module")
+def last_program(cell: Cell, robot: Robot) -> tuple[ShoeProgram, list[StepSpec], object]:
+    paths = project_all(cell, "oxford", 37.5, "left")
+    steps = _steps(paths)
+    return optimise_paths(cell, robot, "oxford", 37.5, "left", steps), steps, shoe_mesh(cell, "oxford", 37.5, "left")
+
+
+def test_a_last_meets_the_oracle_on_every_tool(last_program) -> None:  # noqa: ANN001
+    program, steps, mesh = last_program
+    feasible = {(r.tool, r.path) for r in program.paths.values() if r.feasible}
+    assert {t for t, _ in feasible} == {"hard-brush", "soft-brush", "sponge", "spray-gun"}
+    assert ("spray-gun", "vamp") in feasible  # a tilted template (35 deg) is among them
+    assert program_breaches(program.report, program.modules, steps, mesh) == []
+
+
+def test_a_free_form_mesh_meets_the_oracle(cell: Cell, robot: Robot) -> None:
+    paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH)
+    steps = _steps(paths)
+    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
+    assert sum(r.feasible for r in program.paths.values()) >= 4
+    mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
+    assert program_breaches(program.report, program.modules, steps, mesh) == []
+
+
+def test_the_oracle_finds_what_is_wrong(last_program) -> None:  # noqa: ANN001
+    program, steps, mesh = last_program
+    samples = surface_samples(mesh)
+    # a joint off by a tenth of a degree: the robtarget no longer resolves to it
+    report = copy.deepcopy(program.report)
+    report["paths"][0]["points"][3]["joints"][1] += math.radians(0.1)
+    found = program_breaches(report, program.modules, steps, mesh, samples=samples)
+    assert any("point 4" in b and "robtarget" in b for b in found)
+    assert any("point 4" in b and "felt" in b for b in found)
+    # pressed harder than the optimiser was told: the felt is not where the shoe is
+    harder = [dataclasses.replace(steps[0], force_n=50.0), *steps[1:]]
+    assert any("off the pressed felt" in b for b in program_breaches(program.report, program.modules, harder, mesh,
+                                                                     samples=samples))
+    # a tighter tolerance than the polish was optimised with
+    tight = [*steps[:3], dataclasses.replace(steps[3], orientation_tolerance_deg=0.0)]
+    found = program_breaches(program.report, program.modules, tight, mesh, samples=samples)
+    assert all("soft-brush" in b for b in found)
+    # another shoe's surface: the template's points are not where the tools are
+    other = shoe_mesh(load_cell(), "oxford", 40, "left")
+    assert len(program_breaches(program.report, program.modules, steps, other)) > 50
