@@ -8,6 +8,7 @@ repository's own `config/` and `fmus/` files, read directly.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import shutil
@@ -26,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
 
 from tests.conftest import PREFIX, ServiceProcess, free_port, get_json, raw_session, stop_service, wait_ready
 from tests.contract_texts import CLASSIC_GLOSS
@@ -40,6 +43,31 @@ ONE_STEP_PLAN = """plan toe-brush
   brush   hard    speed=500rpm  wax=filling  force=20N  paths=toe
 end
 """
+
+
+def _pins() -> dict[str, str]:
+    pins: dict[str, str] = {}
+    for line in (REPO / "requirements" / "constraints.txt").read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            pins[canonicalize_name(name)] = version
+    return pins
+
+
+def test_the_lock_pins_every_requirement_within_pyproject_and_the_venv_has_them() -> None:
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    pins = _pins()
+    assert pins and all(pins.values())  # nothing but NAME==VERSION lines
+    for text in [*project["dependencies"], *project["optional-dependencies"]["test"]]:
+        req = Requirement(text)
+        name = canonicalize_name(req.name)
+        assert name in pins, f"{name} is not in requirements/constraints.txt: run ./scripts/lock.sh"
+        assert req.specifier.contains(pins[name], prereleases=True), (text, pins[name])
+    ruff = next(Requirement(t) for t in project["optional-dependencies"]["test"] if t.startswith("ruff"))
+    assert [s.operator for s in ruff.specifier] == ["=="]  # CI's `ruff check .` must not change by the day
+    installed = {name: importlib.metadata.version(name) for name in pins}
+    assert {n: v for n, v in installed.items() if v != pins[n]} == {}, "install with -c requirements/constraints.txt"
 
 
 @dataclass(frozen=True)
