@@ -50,10 +50,16 @@ class ServiceFeed:
         return state.version, state.snapshot(self.service.clock.now())
 
     def orders(self) -> tuple[int, list[dict[str, Any]]]:
-        book = self.service.book
-        with book.lock:
-            token = sum(len(r.history) for r in book.records.values())
-        return token, [msgspec.to_builtins(st) for st in book.statuses()]
+        """Every order's status as `get P/orders/**` answers it; the token follows its content.
+
+        The token hashes every field but `ts` (which is the time of asking), shoes
+        included: a shoe moving on to its next step or storage within one order state
+        changes it, as every put on `P/orders/<id>/status` does.
+        """
+        statuses = self.service.book.statuses()
+        token = hash(tuple((st.order_id, st.state, st.reason, tuple(st.shoes), st.plan, st.plan_hash, st.priority)
+                           for st in statuses))
+        return token, [msgspec.to_builtins(st) for st in statuses]
 
     def queue(self) -> list[QueuedShoe] | None:
         ctl = getattr(self.service, "controller", None)
