@@ -81,6 +81,7 @@ class OpcUaAdapter(LinkedDevice):
         self._model_version: Any = None
         self._rebrowse = asyncio.Event()
         self._waiting: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self._recent_acks: dict[str, dict[str, Any]] = {}
         self._seq = itertools.count(1)
         self._nonce = secrets.token_hex(3)
         self._latched: dict[str, tuple[str, dict[str, Any]]] = {}
@@ -186,7 +187,11 @@ class OpcUaAdapter(LinkedDevice):
             ack = None
         if not isinstance(ack, dict):
             return
-        fut = self._waiting.get(str(ack.get("seq")))
+        seq = str(ack.get("seq"))
+        self._recent_acks[seq] = ack  # an ack that comes before its request is written again (a restarted cell)
+        while len(self._recent_acks) > 64:
+            self._recent_acks.pop(next(iter(self._recent_acks)))
+        fut = self._waiting.get(seq)
         if fut is not None and not fut.done():
             fut.set_result(ack)
 
@@ -199,6 +204,8 @@ class OpcUaAdapter(LinkedDevice):
         """
         seq = seq or f"{self._nonce}-{next(self._seq)}"
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        if seq in self._recent_acks:
+            return self._recent_acks[seq]
         self._waiting[seq] = fut
         request = json.dumps({"seq": seq, "command": command, "args": args})
         try:

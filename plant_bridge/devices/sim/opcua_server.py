@@ -7,7 +7,7 @@ Address space, in the namespace `urn:finishing-cell:sim:<device>` (string node i
         <signal>  (read-only variable)   s=<device>.Signals.<signal>   Boolean, Int64, Double or String
       Command/                           s=<device>.Command
         Request   (String, writable)     s=<device>.Command.Request    {"seq", "command", "args"}
-        Ack       (String)               s=<device>.Command.Ack        {"seq", "command", "ok", "error", "applied"}
+        Ack       (String)               s=<device>.Command.Ack        {"seq", "command", "ok", "error", "applied", "n"}
         Busy      (Boolean)              s=<device>.Command.Busy
       ModelVersion (UInt32)              s=<device>.ModelVersion       bumped when a signal variable is added
 
@@ -78,6 +78,7 @@ class OpcUaDeviceServer:
         self._requests: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
         self._running_seq: Any = None
         self._queued: set[str] = set()
+        self._acks_written = 0
         self._tasks: list[asyncio.Task[None]] = []
         self.requests_seen = 0
 
@@ -227,7 +228,9 @@ class OpcUaDeviceServer:
         return _ack(req["seq"], entry.verb, entry.state == "done", entry.result)
 
     async def _write_ack(self, ack: dict[str, Any]) -> None:
-        await self._ack.write_value(ua.Variant(json.dumps(ack), ua.VariantType.String))
+        # `n` counts the acks: the same ack written again is a new value, so a subscriber hears it again
+        self._acks_written += 1
+        await self._ack.write_value(ua.Variant(json.dumps({**ack, "n": self._acks_written}), ua.VariantType.String))
 
 
 def _ack(seq: Any, command: str, ok: bool, result: Any) -> dict[str, Any]:
