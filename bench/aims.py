@@ -15,7 +15,9 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
-__all__ = ["Figure", "add_flags", "finish", "table", "FIGURES_MARK"]
+__all__ = ["Figure", "add_flags", "finish", "table", "FIGURES_MARK", "NAN"]
+
+NAN = math.nan  # the bound of a figure with no aim of its own ("info")
 
 FIGURES_MARK = "BENCH-FIGURES "  # the line bench/all.py reads: this mark, then the figures as JSON
 

@@ -8,7 +8,9 @@ Baseline, measured in the same run on the same server: a plain asyncua client re
 the same variables in a loop (`read_values`, as fast as it can), where latency is how old
 each value is when it is read.
 
-    python bench/bridge.py [--seconds 3] [--signals 40] [--period-ms 10]
+    python bench/bridge.py [--seconds 3] [--signals 40] [--period-ms 10] [--quick] [--check]
+
+Issue 8 sets no figure to reach: `--check` fails only when no change reaches the twin.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from asyncua import Client, ua  # noqa: E402
 
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from plant_bridge.clock import SimClock  # noqa: E402
 from plant_bridge.devices.live.config import BridgeTiming, OpcUaDeviceConfig  # noqa: E402
 from plant_bridge.devices.live.opcua_adapter import OpcUaAdapter  # noqa: E402
@@ -131,7 +134,11 @@ async def main() -> None:
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--signals", type=int, default=40)
     p.add_argument("--period-ms", type=float, default=10.0, help="how often every signal changes")
+    p.add_argument("--quick", action="store_true", help="two seconds")
+    add_flags(p)
     a = p.parse_args()
+    if a.quick:
+        a.seconds = 2.0
     dev = Ticker(SimClock(1.0), a.signals, a.period_ms / 1000.0)
     server = OpcUaDeviceServer(dev, "127.0.0.1", free_port(), "BenchPLC")
     await server.start()
@@ -147,6 +154,12 @@ async def main() -> None:
           f"{1000 * statistics.median(lat):6.1f} ms  p95 {1000 * pct(lat, 0.95):6.1f} ms  ({len(lat)} samples)")
     print(f"baseline asyncua read loop (read_values):      {base_rate:8,.0f} values/s    age     p50 "
           f"{1000 * statistics.median(base_age):6.1f} ms  p95 {1000 * pct(base_age, 0.95):6.1f} ms")
+    finish([Figure("bridge", "signal changes that reached the twin", float(len(lat)), "samples", ">", 0),
+            Figure("bridge", "signals a second, OPC UA -> Zenoh -> twin", rate, "1/s", "info",
+                   baseline=base_rate, baseline_name="asyncua read loop, values (repeats included)"),
+            Figure("bridge", "changes offered a second", offered, "1/s", "info"),
+            Figure("bridge", "latency p50, OPC UA -> twin", 1000 * statistics.median(lat) if lat else float("inf"),
+                   "ms", "info", NAN, 1000 * statistics.median(base_age), "age of a read value p50")], a)
 
 
 if __name__ == "__main__":

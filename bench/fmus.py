@@ -7,7 +7,9 @@ every step and the PLC reading every signal every step. Prints co-simulation ste
 second and the real-time factor at time-scale 1 (simulated seconds per wall second);
 the aim is a full 8-hour shift in under a minute.
 
-    python bench/fmus.py [--hours 8] [--step 0.1] [--cycle 60] [--json]
+    python bench/fmus.py [--hours 8] [--step 0.1] [--cycle 60] [--json] [--quick] [--check]
+
+The baseline is the shift itself at time-scale 1 (28,800 s of the simulation clock).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from twin.cell import load_cell  # noqa: E402
 from twin.fmu import PlantPhysics, build_all  # noqa: E402
 
@@ -73,7 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=float, default=None, help="plant step, s (default: config)")
     ap.add_argument("--cycle", type=float, default=60.0, help="seconds a shoe")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="one hour, extrapolated to the 8-hour shift")
+    add_flags(ap)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.hours = 1.0
 
     cell = load_cell()
     t0 = time.perf_counter()
@@ -106,8 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for k, v in report.items():
             print(f"{k:>24}: {v}")
-        aim = "met" if report["wall_s_per_8h_shift"] < 60.0 else "NOT met"
-        print(f"aim (8-hour shift in under 60 s wall): {aim}")
+    finish([Figure("fmus", "wall time of an 8-hour shift", report["wall_s_per_8h_shift"], "s", "<", 60.0,
+                   8 * 3600.0, "the shift at time-scale 1"),
+            Figure("fmus", "co-simulation steps a second", report["steps_per_s"], "1/s", "info", NAN,
+                   1.0 / step_s, "steps a second at time-scale 1")], args)
     return 0
 
 

@@ -1,6 +1,8 @@
 """IK solves per second: analytic OPW vs damped-least-squares with pinocchio (the baseline).
 
-    python bench/ik.py [--poses N] [--seed S]
+    python bench/ik.py [--poses N] [--seed S] [--quick] [--check]
+
+Aims: OPW finds a solution for every pose and is faster per solve than the DLS baseline.
 
 Poses are the forward kinematics of seeded random joint vectors within limits. OPW
 returns every solution inside the limits (`Robot.ik`), and, batched, the raw 8 branches
@@ -21,6 +23,7 @@ import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from twin import opw  # noqa: E402
 from twin.cell import load_cell  # noqa: E402
 from twin.robot import Robot, load_robot  # noqa: E402
@@ -50,7 +53,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=300)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--quick", action="store_true", help="100 poses")
+    add_flags(ap)
     args = ap.parse_args()
+    if args.quick:
+        args.poses = 100
     robot = load_robot(load_cell())
     rng = np.random.default_rng(args.seed)
     qs = rng.uniform(robot.lower, robot.upper, size=(args.poses, 6))
@@ -82,6 +89,10 @@ def main() -> int:
     print(f"DLS  pinocchio from zero, 1 solution: {rate_dls:9.0f} solves/s, converged {ok}/{n}")
     print(f"     (max position error of converged DLS: {pos_err:.1e} m)")
     print(f"ratio OPW/DLS: {rate_opw / rate_dls:.1f}x per solve, {rate_batch / rate_dls:.0f}x batched")
+    finish([Figure("ik", "OPW solves a second (Robot.ik)", rate_opw, "1/s", ">", rate_dls, rate_dls, "pinocchio DLS"),
+            Figure("ik", "OPW poses a second, batched", rate_batch, "1/s", "info", NAN, rate_dls, "pinocchio DLS"),
+            Figure("ik", "poses OPW solved", float(sum(k > 0 for k in n_sols)), "poses", "==", n, float(ok),
+                   "DLS converged")], args)
     return 0
 
 

@@ -38,7 +38,7 @@ from plant_bridge.recorder import Recorder
 from plant_bridge.session import Bus, open_session, zenoh_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from bench.aims import Figure, add_flags, finish  # noqa: E402
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from tests.conftest import (  # noqa: E402
     PREFIX,
     free_port,
@@ -208,11 +208,11 @@ def main_under_load(args: argparse.Namespace) -> None:
     print(f"raw zenoh round trip (ms):                             p50 {_p(raw, 50):.3f}  p99 {_p(raw, 99):.3f}")
     print(f"service: {'alive' if r['alive'] else 'DIED'}, exit code {r['exit_code']}")
     finish([
-        Figure("mirror", "put -> twin/state p50, idle service", _p(idle, 50), "ms", "info", _p(raw, 50),
+        Figure("mirror", "put -> twin/state p50, idle service", _p(idle, 50), "ms", "info", NAN, _p(raw, 50),
                "raw round trip p50"),
         Figure("mirror", "put -> twin/state p99, idle service", _p(idle, 99), "ms", "<", AIM_P99_MS, _p(raw, 99),
                "raw round trip p99"),
-        Figure("mirror", f"put -> twin/state p50, {args.orders} orders planning", _p(loaded, 50), "ms", "info",
+        Figure("mirror", f"put -> twin/state p50, {args.orders} orders planning", _p(loaded, 50), "ms", "info", NAN,
                _p(idle, 50), "idle p50"),
         Figure("mirror", f"put -> twin/state p99, {args.orders} orders planning", _p(loaded, 99), "ms", "<",
                AIM_P99_MS, _p(idle, 99), "idle p99"),
@@ -322,12 +322,12 @@ def main() -> None:
     session.close()
     world.close()
     finish([
-        Figure("mirror", "put -> twin/state p50 (in-process mirror)", pct(lat, 50), "ms", "info", pct(raw, 50),
+        Figure("mirror", "put -> twin/state p50 (in-process mirror)", pct(lat, 50), "ms", "info", NAN, pct(raw, 50),
                "raw round trip p50"),
         Figure("mirror", "put -> twin/state p99 (in-process mirror)", pct(lat, 99), "ms", "<", AIM_P99_MS,
                pct(raw, 99), "raw round trip p99"),
         Figure("mirror", "burst signals lost", float(args.burst - mirrored), "signals", "==", 0),
-        Figure("mirror", "burst signals a second mirrored", mirrored / elapsed, "1/s", "info", args.rate,
+        Figure("mirror", "burst signals a second mirrored", mirrored / elapsed, "1/s", "info", NAN, args.rate,
                "asked"),
         Figure("mirror", "recorder messages lost", float(args.record - rec_written), "messages", "==", 0),
     ], args)

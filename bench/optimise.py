@@ -1,6 +1,6 @@
 """The trajectory optimiser in one run: the paper's method against fixed TCP and plain DLS.
 
-    python bench/optimise.py [--sizes 36,42,47] [--side right] [--repeat 3] [--dense 300] [--json]
+    python bench/optimise.py [--sizes 36,42,47] [--side right] [--repeat 3] [--dense 300] [--json] [--quick] [--check]
 
 Over every path of the `classic-gloss` plan (cream toe/vamp/quarter with the sponge, brush
 toe/vamp with the hard felt at 40 N, spray every template, polish the toe with the soft
@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 
+from bench.aims import Figure, add_flags, finish  # noqa: E402
 from plant_bridge.commands.optimise import steps_from_plan  # noqa: E402
 from twin.cell import load_cell  # noqa: E402
 from twin.optimiser.collision import CollisionModel  # noqa: E402
@@ -188,10 +189,36 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dense", type=int, default=300, help="also time the toe resampled to this many points (0: no)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="size 42 only, best of 1")
+    add_flags(ap)
     a = ap.parse_args()
+    if a.quick:
+        a.sizes, a.repeat = "42", 1
     res = run([float(s) for s in a.sizes.split(",")], a.side, max(1, a.repeat), a.dense)
     print(json.dumps(res, indent=1, default=float) if a.json else _text(res))
+    finish(figures(res), a)
     return 0
+
+
+def _count(feasible: str) -> float:
+    return float(feasible.split("/")[0])
+
+
+def figures(res: dict[str, Any]) -> list[Figure]:
+    """Issue 4's aims: the variable TCP's toe travel at most 0.7 of the fixed TCP's; a 300-point path
+    in under 50 ms; and the paper's method finds at least as many paths as its baselines."""
+    m = res["methods"]
+    out = [Figure("optimise", "feasible paths, paper's method", _count(m["paper"]["feasible"]), "paths", ">=",
+                  _count(m["fixed-tcp"]["feasible"]), _count(m["fixed-tcp"]["feasible"]), "fixed TCP"),
+           Figure("optimise", "feasible paths, paper vs plain DLS", _count(m["paper"]["feasible"]), "paths", ">=",
+                  _count(m["dls"]["feasible"]), _count(m["dls"]["feasible"]), "plain DLS")]
+    ratios = [r["ratio"] for r in res["toe_ratio"]]
+    out.append(Figure("optimise", "toe joint travel, variable / fixed TCP (worst)", max(ratios, default=float("inf")),
+                      "x", "<=", 0.7, 1.0, "fixed TCP"))
+    for r in res.get("dense", []):
+        out.append(Figure("optimise", f"{r['points']}-point toe on {r['tool']}", r["cpu_ms"], "ms CPU", "<", 50.0,
+                          1000.0 * r["points"] / m["dls"]["points_per_s"], "plain DLS at its points/s"))
+    return out
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from plant_bridge.plans import PlanContext, check, format_plan, parse_file  # noqa: E402
 from plant_bridge.plans.model import Plan  # noqa: E402
 from twin.cell import load_cell  # noqa: E402
@@ -100,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="best of 2")
+    add_flags(ap)
     a = ap.parse_args(argv)
+    if a.quick:
+        a.repeat = 2
 
     cell = load_cell()
     ctx = PlanContext.from_cell(cell)
@@ -119,8 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         check_s, diags = best(lambda: check(plans, ctx), a.repeat)
         hash_s, _ = best(lambda: [Plan(p.name, p.upper, p.steps).content_hash for p in plans], a.repeat)
         errors = [d for d in diags if d.is_error]
-        assert not errors, errors[0].format()
-        assert all(format_plan(p) for p in plans)
+        unformatted = sum(1 for p in plans if not format_plan(p))
+        for e in errors[:3]:
+            print(e.format(), file=sys.stderr)
 
     report = {
         "lines": n_lines,
@@ -134,9 +140,16 @@ def main(argv: list[str] | None = None) -> int:
         "parse_lines_per_s": n_lines / parse_s,
         "ratio_parse_to_read": parse_s / read_s,
         "ratio_parse_check_to_read": (parse_s + check_s) / read_s,
+        "errors": len(errors),
+        "unformatted": unformatted,
     }
+    figures = [Figure("plans", "errors in a valid generated file", float(len(errors)), "errors", "==", 0),
+               Figure("plans", "plans that do not format", float(unformatted), "plans", "==", 0),
+               Figure("plans", f"parse + check {n_lines:,} lines", 1e3 * (parse_s + check_s), "ms", "info", NAN,
+                      1e3 * read_s, "read as plain text")]
     if a.json:
         print(json.dumps(report, indent=2))
+        finish(figures, a)
         return 0
     print(f"plan file: {n_lines} lines, {report['plans']} plans, {report['steps']} steps (best of {a.repeat})")
     print(f"  read as plain text   {read_s * 1e3:9.3f} ms")
@@ -148,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  format + hash        {hash_s * 1e3:9.1f} ms")
     print(f"  ratio parse / read          {report['ratio_parse_to_read']:,.0f}x")
     print(f"  ratio (parse+check) / read  {report['ratio_parse_check_to_read']:,.0f}x")
+    finish(figures, a)
     return 0
 
 

@@ -1,7 +1,7 @@
 """Scheduler bench: the optimised look-ahead against the fifo baseline, decision and re-solve times,
 and the storages the cell needs at a given throughput.
 
-    python bench/schedule.py [--quick] [--time-limit S] [--json FILE]
+    python bench/schedule.py [--quick] [--time-limit S] [--json FILE] [--check]
 
 1. Batches of 10, 30 and 100 pairs of mixed plans (the cell's library, seeded), all known at
    the start: makespan, robot utilisation, mean order flow time, how late priority orders
@@ -30,6 +30,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.aims import Figure, add_flags, finish  # noqa: E402
 from plant_bridge.scheduler import (  # noqa: E402
     CellDurations,
     Dispatcher,
@@ -190,6 +191,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="10 and 30 pairs only, short solves")
     ap.add_argument("--time-limit", type=float, default=5.0, help="optimiser budget per batch [s]")
     ap.add_argument("--json", metavar="FILE", help="write every figure to FILE")
+    add_flags(ap)
     args = ap.parse_args()
     cell = load_cell()
     d = CellDurations(cell)
@@ -209,7 +211,35 @@ def main() -> int:
     report["storages"] = storages_study(cell)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
+    finish(figures(report), args)
     return 0
+
+
+def figures(report: dict[str, Any]) -> list[Figure]:
+    """Issue 5's aims, on the 30-pair batch of the configured cell, the running dispatcher and the re-solve."""
+    b = next(r for r in report["batches"] if r["pairs"] == 30)
+    opt, fifo = b["optimised"], b["fifo"]
+    on = {(r["scenario"], r["policy"]): r for r in report["online"]}
+    dec, dec_fifo = on[("batch of 30 pairs", "optimised")]["decision"], on[("batch of 30 pairs", "fifo")]["decision"]
+    rs = report["resolve"]
+    long_key = next(k for k in rs if k.startswith("J_") and k != "J_1s")
+    variants = ("fifo", "optimised", "optimised_no_priority_rule")
+    valid = all(r[v]["valid"] for r in report["batches"] + report["batches_slow_paths"] for v in variants)
+    valid = valid and all(r["valid"] for r in report["online"])
+    return [
+        Figure("schedule", "makespan / robot-work bound, 30 pairs", opt["vs_robot_lb"], "x", "<=", 1.03,
+               fifo["vs_robot_lb"], "fifo"),
+        Figure("schedule", "mean order flow time, 30 pairs", opt["mean_flow_s"], "s", "<=", 0.8 * fifo["mean_flow_s"],
+               fifo["mean_flow_s"], "fifo"),
+        Figure("schedule", "priority orders late after normal ones", opt["priority_late_s"], "s", "<=", 0.0,
+               fifo["priority_late_s"], "fifo"),
+        Figure("schedule", "decision time, worst (30 pairs)", dec["max_ms"], "ms", "<", 50.0, dec_fifo["max_ms"],
+               "fifo"),
+        Figure("schedule", "re-solve after a new order: first plan", rs["first_feasible_ms"], "ms", "<", 100.0),
+        Figure("schedule", "re-solve after 1 s: gap to a long solve", rs["gap_to_long_solve"], "x", "<=", 0.01,
+               rs[long_key], f"{long_key} (objective)"),
+        Figure("schedule", "every schedule valid", float(valid), "bool", "==", 1),
+    ]
 
 
 if __name__ == "__main__":
