@@ -38,6 +38,9 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parent.parent
 DIST_NAME = "finishing_cell"
+# Build products, caches and secrets planted in the unpacked sdist before the wheel is built from it.
+DECOYS = ("config/__pycache__/cell.cpython-311.pyc", "config/certs/cell-key.pem", "config/.cell.toml.swp",
+          "fmus/drying/build/model.o", "fmus/drying/drying.fmu", "fmus/common/__pycache__/x.pyc")
 ONE_STEP_PLAN = """plan toe-brush
   upper leather
   brush   hard    speed=500rpm  wax=filling  force=20N  paths=toe
@@ -115,6 +118,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Install]:
     with tarfile.open(sdist) as tar:
         tar.extractall(root / "src", filter="data")
     (unpacked,) = (root / "src").iterdir()
+    for decoy in DECOYS:  # what a developer's tree may hold: never in the wheel (nor in `config export`)
+        (unpacked / decoy).parent.mkdir(parents=True, exist_ok=True)
+        (unpacked / decoy).write_bytes(b"not for the wheel\n")
     _check([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", str(dist),
             str(unpacked)], root)
     (wheel,) = dist.glob(f"{DIST_NAME}-*.whl")
@@ -143,7 +149,10 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Install]:
 def test_the_wheel_holds_packages_only_and_imports_from_the_new_venv(installed: Install, tmp_path: Path) -> None:
     names = zipfile.ZipFile(installed.wheel).namelist()
     assert {n.split("/")[0] for n in names} == {"twin", "plant_bridge", f"{DIST_NAME}-0.1.0.dist-info"}
-    assert not [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".fmu", ".so"))]
+    assert not [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".fmu", ".so", ".o", ".pem", ".swp"))]
+    shipped = {n for n in names if n.startswith("twin/_defaults/")}
+    assert {f"twin/_defaults/{d}" for d in DECOYS}.isdisjoint(shipped)
+    assert {f"twin/_defaults/config/{f}" for f in _repo_files(REPO / "config")} <= shipped
     probe = ("import json, pinocchio, zenoh, twin, plant_bridge\n"
              "from twin.cell import default_config_dir\n"
              "from twin.fmu.config import default_sources_dir\n"
