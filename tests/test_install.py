@@ -242,6 +242,14 @@ def test_config_export_writes_the_defaults_and_keeps_an_engineers_edits(installe
     forced = installed.run(tmp_path, "config", "export", "my-cell", "--force")
     assert forced.returncode == 0, forced.stderr
     assert cell.read_bytes() == expected["cell.toml"]
+    # --config DIR overrides the packaged defaults: a plan added to the exported library is listed with it only.
+    (out / "plans" / "toe-brush.plan").write_text(ONE_STEP_PLAN)
+    names = {}
+    for label, extra in (("packaged", ()), ("exported", ("--config", "my-cell"))):
+        listed = installed.run(tmp_path, "plan", "list", "--json", *extra)
+        assert listed.returncode == 0, listed.stderr
+        names[label] = {p["name"] for p in json.loads(listed.stdout)}
+    assert "toe-brush" not in names["packaged"] and names["exported"] == names["packaged"] | {"toe-brush"}
 
 
 def test_up_sim_serves_the_page_and_finishes_an_order(installed: Install, tmp_path: Path) -> None:
