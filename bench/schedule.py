@@ -222,7 +222,7 @@ def figures(report: dict[str, Any]) -> list[Figure]:
     on = {(r["scenario"], r["policy"]): r for r in report["online"]}
     dec, dec_fifo = on[("batch of 30 pairs", "optimised")]["decision"], on[("batch of 30 pairs", "fifo")]["decision"]
     rs = report["resolve"]
-    long_key = next(k for k in rs if k.startswith("J_") and k != "J_1s")
+    long_key = next(k for k in rs if k.startswith("J_") and k != "J_1s")  # J after the long solve
     variants = ("fifo", "optimised", "optimised_no_priority_rule")
     valid = all(r[v]["valid"] for r in report["batches"] + report["batches_slow_paths"] for v in variants)
     valid = valid and all(r["valid"] for r in report["online"])
@@ -236,8 +236,8 @@ def figures(report: dict[str, Any]) -> list[Figure]:
         Figure("schedule", "decision time, worst (30 pairs)", dec["max_ms"], "ms", "<", 50.0, dec_fifo["max_ms"],
                "fifo"),
         Figure("schedule", "re-solve after a new order: first plan", rs["first_feasible_ms"], "ms", "<", 100.0),
-        Figure("schedule", "re-solve after 1 s: gap to a long solve", rs["gap_to_long_solve"], "x", "<=", 0.01,
-               rs[long_key], f"{long_key} (objective)"),
+        Figure("schedule", f"re-solve after 1 s: gap to {long_key[2:]} solve", rs["gap_to_long_solve"], "x", "<=",
+               0.01),
         Figure("schedule", "every schedule valid", float(valid), "bool", "==", 1),
     ]
 
