@@ -14,7 +14,7 @@ from typing import Any
 
 from twin.fmu.unit import FmuUnit, Value
 
-__all__ = ["Roller", "CreamMachine", "Storages", "DRIVE", "WEAR", "CREAM", "DRYING_INPUTS"]
+__all__ = ["Roller", "CreamMachine", "Storages", "DRIVE", "WEAR", "CREAM", "DRYING_INPUTS", "COATS", "KINDS"]
 
 # The variables the plant itself reads and writes, by unit (config may require more).
 DRIVE = {
@@ -90,6 +90,14 @@ class Roller:
     def wax_left_mm(self) -> float:
         return float(self._wear_out[1])
 
+    @property
+    def radius_mm(self) -> float:
+        return float(self._wear_out[0])
+
+    def retained(self) -> dict[str, float]:
+        """What the roller keeps across a restart of the plant: its felt's radius and its wax stick."""
+        return {"radius_mm": self.radius_mm, "wax_left_mm": self.wax_left_mm}
+
     def signals(self, out: dict[str, Value]) -> None:
         d, w, t = self._drive_out, self._wear_out, self.tool
         out[f"{t}.speed_setpoint_rpm"] = self.setpoint_rpm
@@ -153,6 +161,10 @@ class CreamMachine:
     def cream_left_ml(self) -> float:
         return float(self._out[2])
 
+    def retained(self) -> dict[str, float]:
+        """What the cream machine keeps across a restart of the plant: the cream in its container."""
+        return {"cream_left_ml": self.cream_left_ml}
+
     def signals(self, out: dict[str, Value]) -> None:
         o = self._out
         out["cream.stroke_mm"] = o[0]
@@ -168,6 +180,7 @@ class CreamMachine:
 
 
 COATS = {"cream": 1, "solvent": 2}
+KINDS = {v: k for k, v in COATS.items()}
 
 
 class Storages:
@@ -224,6 +237,18 @@ class Storages:
 
     def dryness(self, index: int) -> float:
         return float(self._out[index - 1])
+
+    def kind(self, index: int) -> str | None:
+        """What dries in storage `index` ("cream", "solvent"), None when it is empty."""
+        return KINDS.get(self.coat[index - 1])
+
+    def retained(self) -> dict[str, dict[str, Any]]:
+        """Every coated storage (by its index as text): the kind of its coat and its dryness."""
+        return {
+            str(i): {"kind": KINDS[c], "dryness": float(d)}
+            for i, (c, d) in enumerate(zip(self.coat, self._out, strict=True), start=1)
+            if c in KINDS
+        }
 
     def is_dry(self, index: int) -> bool:
         return self.coat[index - 1] != 0 and self._out[index - 1] >= self.threshold

@@ -11,12 +11,20 @@ receives set points, `step(dt_s)` as its clock advances, and publishes `signals(
         plant.set_pressing("hard-brush", 19.0)     # 2.1 N/mm: 40 N
         plant.step(5.0)
         plant.signals()["hard-brush.torque_nm"]
+
+What a real plant keeps across its own restart (felt radius, wax, the cream container, the
+shoes drying in the storages, its clock) is `plant.retained()`; `PlantPhysics(cell,
+retained=...)` starts every FMU from it (their start parameters `start_wear_mm`,
+`start_wax_fed_mm`, `start_cream_used_ml`, `storage[i].start_dryness`), and `rest(dt_s)`
+lets the time pass that the plant was off.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -25,12 +33,13 @@ from twin.errors import ConfigError, UnknownName
 from twin.fmu.build import Progress, resolve_units
 from twin.fmu.config import UNIT_NAMES, FmusConfig, UnitConfig
 from twin.fmu.errors import PlantCommandError
-from twin.fmu.machines import CREAM, DRIVE, DRYING_INPUTS, WEAR, CreamMachine, Roller, Storages
-from twin.fmu.unit import FmuUnit, Value
+from twin.fmu.machines import COATS, CREAM, DRIVE, DRYING_INPUTS, WEAR, CreamMachine, Roller, Storages
+from twin.fmu.retained import DRYING_KINDS, RetainedPlant, RetainedRoller, RetainedStorage
+from twin.fmu.unit import FmuUnit, Value, check_fmu
 
 __all__ = ["PlantPhysics", "DRYING_KINDS"]
 
-DRYING_KINDS = ("cream", "solvent")
+log = logging.getLogger(__name__)
 
 
 def _required(u: UnitConfig, own: dict[str, tuple[str, ...]]) -> list[tuple[str, str]]:
@@ -46,10 +55,19 @@ class PlantPhysics:
     found in the cache. A unit that is missing, broken or lacks a variable raises
     UnitError here, naming the variable and the FMU. Not thread-safe: the simulated PLC
     drives it from one thread (or under its own lock).
+
+    `retained` (what `retained()` gave, or its dict form read back from JSON) starts the
+    plant where a previous one stopped: its clock, each roller's radius and wax, the cream
+    left and every coated storage's dryness. A malformed one raises PlantCommandError.
     """
 
     def __init__(
-        self, cell: Any, units: dict[str, Path | str] | None = None, *, progress: Progress | None = None
+        self,
+        cell: Any,
+        units: dict[str, Path | str] | None = None,
+        *,
+        progress: Progress | None = None,
+        retained: Mapping[str, Any] | RetainedPlant | None = None,
     ) -> None:
         cfg = FmusConfig.of(cell)
         if units:
@@ -63,10 +81,13 @@ class PlantPhysics:
                     for n, u in cfg.units.items()
                 },
             )
+        kept = RetainedPlant.from_dict(retained) if retained is not None else RetainedPlant()
         self.config = cfg
         self.paths = resolve_units(cfg, progress=progress)
         self.step_s = cfg.step_s
-        self._t = 0.0
+        self._t = 0.0  # the FMUs' own time axis (each starts at 0)
+        self._t0 = kept.time_s  # the plant's clock when they started
+        self._restored: list[str] = []
         self._open: list[FmuUnit] = []
         rollers = [t for t in cell.tools.values() if t.kind == "roller"]
         sponges = [t for t in cell.tools.values() if t.kind == "sponge"]
@@ -77,25 +98,69 @@ class PlantPhysics:
                 t.name: Roller(
                     t.name,
                     self._unit("brush-drive", DRIVE, t.name, t.params),
-                    self._unit("roller-wear", WEAR, t.name, t.params),
+                    self._unit("roller-wear", WEAR, t.name, t.params,
+                               extra=self._roller_start(t.params, kept.rollers.get(t.name))),
                 )
                 for t in rollers
             }
             sponge = sponges[0]
-            self.cream = CreamMachine(sponge.name, self._unit("cream-dosage", CREAM, "cream", sponge.params))
+            self.cream = CreamMachine(
+                sponge.name,
+                self._unit("cream-dosage", CREAM, "cream", sponge.params,
+                           extra=self._cream_start(sponge.params, kept.cream_left_ml)),
+            )
+            coats = {i: s for i, s in kept.storages.items() if 1 <= i <= len(cell.storages)}
             drying = self._unit(
                 "drying",
                 {"inputs": DRYING_INPUTS},
                 "drying",
                 None,
-                inputs={"air_temperature_c": cfg.air_temperature_c, "air_humidity": cfg.air_humidity},
-                extra={"dry_threshold": cfg.dry_threshold},
+                inputs={"air_temperature_c": cfg.air_temperature_c, "air_humidity": cfg.air_humidity,
+                        **{f"storage[{i}].coat": COATS[s.kind] for i, s in coats.items()}},
+                extra={"dry_threshold": cfg.dry_threshold,
+                       **{f"storage[{i}].start_dryness": s.dryness for i, s in coats.items()}},
             )
             self.storages = Storages(drying, len(cell.storages), cfg.dry_threshold)
         except BaseException:
             self.close()
             raise
         self._machines: tuple[Any, ...] = (*self.rollers.values(), self.cream, self.storages)
+        if self._restored:
+            log.warning("plant restarted from retained state without %s: those FMUs lack the start parameter",
+                        ", ".join(self._restored))
+
+    def _start_value(self, name: str, tool_params: Any, variable: str) -> float | None:
+        """A parameter's value for one instance: config's, else the FMU's start value (None: it has none)."""
+        params = self.config.unit(name).parameters_for(tool_params)
+        if variable in params:
+            return float(params[variable])
+        md = check_fmu(name, self.paths[name])
+        v = next((v for v in md.modelVariables if v.name == variable), None)
+        return None if v is None or v.start is None else float(v.start)
+
+    def _wants(self, name: str, variables: Mapping[str, float]) -> dict[str, Value]:
+        """`variables` the unit's FMU has (the rest are noted: that part of the state is not restored)."""
+        names = {v.name for v in check_fmu(name, self.paths[name]).modelVariables}
+        self._restored += [f"{name}.{k}" for k in variables if k not in names]
+        return {k: v for k, v in variables.items() if k in names}
+
+    def _roller_start(self, tool_params: Any, kept: RetainedRoller | None) -> dict[str, Value]:
+        if kept is None:
+            return {}
+        new = self._start_value("roller-wear", tool_params, "initial_radius_mm")
+        stick = self._start_value("roller-wear", tool_params, "stick_length_mm")
+        start: dict[str, float] = {}
+        if new is not None:
+            start["start_wear_mm"] = new - kept.radius_mm
+        if stick is not None:
+            start["start_wax_fed_mm"] = min(stick, max(0.0, stick - kept.wax_left_mm))
+        return self._wants("roller-wear", start)
+
+    def _cream_start(self, tool_params: Any, left_ml: float | None) -> dict[str, Value]:
+        full = self._start_value("cream-dosage", tool_params, "container_ml")
+        if left_ml is None or full is None:
+            return {}
+        return self._wants("cream-dosage", {"start_cream_used_ml": min(full, max(0.0, full - left_ml))})
 
     def _unit(
         self,
@@ -138,8 +203,21 @@ class PlantPhysics:
 
     @property
     def time_s(self) -> float:
-        """The plant's simulation time, seconds since it started."""
-        return self._t
+        """The plant's simulation time, seconds since it first started (a restored plant goes on counting)."""
+        return self._t0 + self._t
+
+    def retained(self) -> dict[str, Any]:
+        """What a real plant keeps across its own restart, JSON-ready (see twin.fmu.retained)."""
+        return RetainedPlant(
+            time_s=self.time_s,
+            rollers={n: RetainedRoller(**r.retained()) for n, r in self.rollers.items()},
+            storages={int(i): RetainedStorage(**s) for i, s in self.storages.retained().items()},
+            cream_left_ml=self.cream.retained()["cream_left_ml"],
+        ).to_dict()
+
+    def drying_kind(self, storage: int) -> str | None:
+        """What dries in `storage` ("cream", "solvent"), None when it is empty."""
+        return self.storages.kind(self._storage(storage))
 
     # ------------------------------------------------------------- commands
     def _roller(self, tool: str) -> Roller:
@@ -233,7 +311,24 @@ class PlantPhysics:
             for m in machines:
                 m.step(ta, t1)
         self._t = t0 + dt
-        return self._t
+        return self.time_s
+
+    def rest(self, dt_s: float) -> float:
+        """Let `dt_s` seconds pass on a plant at rest (switched off): the shoes dry on, nothing else moves.
+
+        With no roller turning or pressed every machine is uncoupled and exact for any step,
+        so the whole time passes in one step; otherwise this is `step(dt_s)`. Returns the time.
+        """
+        dt = self._finite("rest", dt_s)
+        if dt < 0.0:
+            raise PlantCommandError("rest", dt, "cannot step back in time")
+        if any(r.setpoint_rpm > 0.0 or r.depth_mm > 0.0 for r in self.rollers.values()):
+            return self.step(dt)
+        t0, t1 = self._t, self._t + dt
+        for m in self._machines:
+            m.step(t0, t1)
+        self._t = t1
+        return self.time_s
 
     def dryness(self, storage: int) -> float:
         return self.storages.dryness(self._storage(storage))
@@ -248,7 +343,7 @@ class PlantPhysics:
 
     def signals(self) -> dict[str, Value]:
         """Every published signal by flat name, e.g. `hard-brush.speed_rpm`, `storage.7.dry`."""
-        out: dict[str, Value] = {"plant.time_s": self._t}
+        out: dict[str, Value] = {"plant.time_s": self.time_s}
         for m in self._machines:
             m.signals(out)
         return out

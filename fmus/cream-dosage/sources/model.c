@@ -7,7 +7,8 @@
  * motor spins up to its nominal 3 rev/s as a first-order lag.
  *
  * Exact for any step: straight-line strokes whose ends are found in closed form, and an
- * exponential for the sponge.
+ * exponential for the sponge. A restarted plant starts an instance with the container it
+ * had: `start_cream_used_ml` already taken from it.
  */
 #include <math.h>
 
@@ -38,13 +39,15 @@ const char *model_check(Instance *c) {
     if (!(R(c, RETRACT_SPEED_MM_PER_S) > 0.0)) return "retract_speed_mm_per_s must be positive";
     if (!(R(c, CONTAINER_ML) >= 0.0)) return "container_ml must not be negative";
     if (!(R(c, SPONGE_TIME_CONSTANT_S) > 0.0)) return "sponge_time_constant_s must be positive";
+    if (!(R(c, START_CREAM_USED_ML) >= 0.0 && R(c, START_CREAM_USED_ML) <= R(c, CONTAINER_ML)))
+        return "start_cream_used_ml must lie in [0, container_ml]";
     return 0;
 }
 
 void model_initialize(Instance *c) {
     int k;
     for (k = 0; k < N_WORK; k++) W(c, k) = 0.0;
-    W(c, LEFT) = R(c, CONTAINER_ML);
+    W(c, LEFT) = R(c, CONTAINER_ML) - R(c, START_CREAM_USED_ML);
     W(c, REFILLS) = (double)I(c, CONTAINER_REFILLS);
 }
 

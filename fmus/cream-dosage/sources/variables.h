@@ -3,8 +3,8 @@
 #define VARIABLES_H
 
 #define MODEL_NAME "cream-dosage"
-#define MODEL_GUID "{37f9048f-acf1-54d5-9813-24bddabcf281}"
-#define N_REAL 13
+#define MODEL_GUID "{dcbbf12e-bce0-5f4a-af89-f3184a83ba3f}"
+#define N_REAL 14
 #define N_INTEGER 1
 #define N_BOOLEAN 3
 #define N_WORK 7
@@ -18,22 +18,23 @@
 #define R_SPONGE_NOMINAL_REV_PER_S 5
 #define R_SPONGE_TIME_CONSTANT_S 6
 #define R_FIXED_STEP_S 7
-#define R_DOSE_REQUEST_ML 8
-#define R_STROKE_MM 9
-#define R_DOSED_ML 10
-#define R_CREAM_LEFT_ML 11
-#define R_SPONGE_REV_PER_S 12
+#define R_START_CREAM_USED_ML 8
+#define R_DOSE_REQUEST_ML 9
+#define R_STROKE_MM 10
+#define R_DOSED_ML 11
+#define R_CREAM_LEFT_ML 12
+#define R_SPONGE_REV_PER_S 13
 #define I_CONTAINER_REFILLS 0
 #define B_SPONGE_ON 0
 #define B_DOSING 1
 #define B_CONTAINER_EMPTY 2
 
 /* causality of each variable: 'p' parameter, 'i' input, 'o' output */
-#define R_CAUSALITY "ppppppppioooo"
+#define R_CAUSALITY "pppppppppioooo"
 #define I_CAUSALITY "i"
 #define B_CAUSALITY "ioo"
 
-#define R_START { 0.25, 20.0, 10.0, 25.0, 5000.0, 3.0, 0.4, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0 }
+#define R_START { 0.25, 20.0, 10.0, 25.0, 5000.0, 3.0, 0.4, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }
 #define I_START { 0 }
 #define B_START { 0, 0, 0 }
 

@@ -6,7 +6,8 @@
  *     f = p_sat(T) (1 - RH) / (p_sat(T_ref) (1 - RH_ref)),
  * p_sat by the Magnus formula: warmer or drier air dries faster, saturated air not at all.
  * Exact for any step. A change of a storage's `applications` counter starts a fresh wet
- * coat; `coat` 0 means the storage is empty.
+ * coat; `coat` 0 means the storage is empty. A restarted plant starts an instance from its
+ * shoes' state: `storage[i].start_dryness` with the storage's coat given as a start input.
  */
 #include <math.h>
 
@@ -34,6 +35,7 @@ static void events(Instance *c) {
 }
 
 const char *model_check(Instance *c) {
+    int s;
     if (!(R(c, CREAM_NOMINAL_S) > 0.0)) return "cream_nominal_s must be positive";
     if (!(R(c, SOLVENT_NOMINAL_S) > 0.0)) return "solvent_nominal_s must be positive";
     if (!(R(c, DRY_THRESHOLD) > 0.0 && R(c, DRY_THRESHOLD) < 1.0)) return "dry_threshold must lie in (0, 1)";
@@ -41,6 +43,9 @@ const char *model_check(Instance *c) {
         return "reference_humidity must lie in [0, 1)";
     if (!(R(c, REFERENCE_TEMPERATURE_C) > -40.0 && R(c, REFERENCE_TEMPERATURE_C) < 100.0))
         return "reference_temperature_c must lie in (-40, 100)";
+    for (s = 0; s < N_STORAGE; s++)
+        if (!(c->v.r[R_STORAGE_START_DRYNESS + s] >= 0.0 && c->v.r[R_STORAGE_START_DRYNESS + s] <= 1.0))
+            return "storage[i].start_dryness must lie in [0, 1]";
     return 0;
 }
 
@@ -48,7 +53,7 @@ void model_initialize(Instance *c) {
     int s;
     for (s = 0; s < N_STORAGE; s++) {
         W(c, s) = (double)c->v.i[I_STORAGE_APPLICATIONS + s];
-        c->v.r[R_STORAGE_DRYNESS + s] = 0.0;
+        c->v.r[R_STORAGE_DRYNESS + s] = c->v.i[I_STORAGE_COAT + s] == 0 ? 0.0 : c->v.r[R_STORAGE_START_DRYNESS + s];
     }
 }
 

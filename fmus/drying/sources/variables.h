@@ -3,8 +3,8 @@
 #define VARIABLES_H
 
 #define MODEL_NAME "drying"
-#define MODEL_GUID "{9be9576b-6825-5d5c-8d09-27fe99e63fab}"
-#define N_REAL 27
+#define MODEL_GUID "{0e3b1a0b-f02a-5bea-b48c-770971ac5128}"
+#define N_REAL 45
 #define N_INTEGER 36
 #define N_BOOLEAN 18
 #define N_WORK 18
@@ -16,20 +16,21 @@
 #define R_REFERENCE_TEMPERATURE_C 3
 #define R_REFERENCE_HUMIDITY 4
 #define R_FIXED_STEP_S 5
-#define R_AIR_TEMPERATURE_C 6
-#define R_AIR_HUMIDITY 7
-#define R_RATE_FACTOR 8
-#define R_STORAGE_DRYNESS 9  /* [18] */
+#define R_STORAGE_START_DRYNESS 6  /* [18] */
+#define R_AIR_TEMPERATURE_C 24
+#define R_AIR_HUMIDITY 25
+#define R_RATE_FACTOR 26
+#define R_STORAGE_DRYNESS 27  /* [18] */
 #define I_STORAGE_COAT 0  /* [18] */
 #define I_STORAGE_APPLICATIONS 18  /* [18] */
 #define B_STORAGE_DRY 0  /* [18] */
 
 /* causality of each variable: 'p' parameter, 'i' input, 'o' output */
-#define R_CAUSALITY "ppppppiiooooooooooooooooooo"
+#define R_CAUSALITY "ppppppppppppppppppppppppiiooooooooooooooooooo"
 #define I_CAUSALITY "iiiiiiiiiiiiiiiiiiiiiiiiiiiiiiiiiiii"
 #define B_CAUSALITY "oooooooooooooooooo"
 
-#define R_START { 600.0, 600.0, 0.95, 22.0, 0.5, 1.0, 22.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }
+#define R_START { 600.0, 600.0, 0.95, 22.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 22.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }
 #define I_START { 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0 }
 #define B_START { 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0 }
 

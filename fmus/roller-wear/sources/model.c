@@ -6,6 +6,8 @@
  * until it has fed what the PLC commanded (a running total); the unit's sensors report
  * the felt radius and the wax left on the stick. A change of `wax_refills` loads a new
  * stick. Both are exact for any step: the work is a sum, the feed a clipped line.
+ * A restarted plant starts an instance from its roller's state: `start_wear_mm` of radius
+ * already worn off and `start_wax_fed_mm` already fed from the present stick.
  */
 #include <math.h>
 
@@ -36,13 +38,16 @@ const char *model_check(Instance *c) {
     if (!(R(c, STICK_LENGTH_MM) > 0.0)) return "stick_length_mm must be positive";
     if (!(R(c, STEPPER_SPEED_MM_PER_S) > 0.0)) return "stepper_speed_mm_per_s must be positive";
     if (!(R(c, STEPS_PER_MM) > 0.0)) return "steps_per_mm must be positive";
+    if (!(fabs(R(c, START_WEAR_MM)) < 1e9)) return "start_wear_mm must be a finite number";
+    if (!(R(c, START_WAX_FED_MM) >= 0.0 && R(c, START_WAX_FED_MM) <= R(c, STICK_LENGTH_MM)))
+        return "start_wax_fed_mm must lie in [0, stick_length_mm]";
     return 0;
 }
 
 void model_initialize(Instance *c) {
     W(c, WORK_J) = 0.0;
-    W(c, FED_MM) = 0.0;
-    W(c, BASE_MM) = 0.0; /* a start value of the command is fed too */
+    W(c, FED_MM) = R(c, START_WAX_FED_MM);
+    W(c, BASE_MM) = -R(c, START_WAX_FED_MM); /* a start value of the command is fed too */
     W(c, REFILLS) = (double)I(c, WAX_REFILLS);
 }
 
@@ -61,7 +66,7 @@ void model_step(Instance *c, double h) {
 void model_outputs(Instance *c) {
     double r, fed, left;
     events(c);
-    r = R(c, INITIAL_RADIUS_MM) - R(c, WEAR_RATE_MM_PER_KJ) * W(c, WORK_J) / 1000.0;
+    r = R(c, INITIAL_RADIUS_MM) - R(c, START_WEAR_MM) - R(c, WEAR_RATE_MM_PER_KJ) * W(c, WORK_J) / 1000.0;
     fed = W(c, FED_MM);
     left = R(c, STICK_LENGTH_MM) - fed;
     R(c, RADIUS_MM) = r > R(c, CORE_RADIUS_MM) ? r : R(c, CORE_RADIUS_MM);

@@ -3,8 +3,8 @@
 #define VARIABLES_H
 
 #define MODEL_NAME "roller-wear"
-#define MODEL_GUID "{38b131ea-cc7e-5bf4-bbdb-5f39217aa531}"
-#define N_REAL 13
+#define MODEL_GUID "{c5a7fa32-77fd-5873-827d-1cc667b41457}"
+#define N_REAL 15
 #define N_INTEGER 2
 #define N_BOOLEAN 2
 #define N_WORK 4
@@ -17,23 +17,25 @@
 #define R_STEPPER_SPEED_MM_PER_S 4
 #define R_STEPS_PER_MM 5
 #define R_FIXED_STEP_S 6
-#define R_CONTACT_POWER_W 7
-#define R_WAX_FEED_COMMAND_MM 8
-#define R_RADIUS_MM 9
-#define R_WAX_LEFT_MM 10
-#define R_WAX_FED_MM 11
-#define R_CONTACT_WORK_KJ 12
+#define R_START_WEAR_MM 7
+#define R_START_WAX_FED_MM 8
+#define R_CONTACT_POWER_W 9
+#define R_WAX_FEED_COMMAND_MM 10
+#define R_RADIUS_MM 11
+#define R_WAX_LEFT_MM 12
+#define R_WAX_FED_MM 13
+#define R_CONTACT_WORK_KJ 14
 #define I_WAX_REFILLS 0
 #define I_STEPPER_STEPS 1
 #define B_WAX_EMPTY 0
 #define B_FEEDING 1
 
 /* causality of each variable: 'p' parameter, 'i' input, 'o' output */
-#define R_CAUSALITY "pppppppiioooo"
+#define R_CAUSALITY "pppppppppiioooo"
 #define I_CAUSALITY "io"
 #define B_CAUSALITY "oo"
 
-#define R_START { 75.0, 40.0, 0.0002, 120.0, 2.0, 200.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }
+#define R_START { 75.0, 40.0, 0.0002, 120.0, 2.0, 200.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }
 #define I_START { 0, 0 }
 #define B_START { 0, 0 }
 

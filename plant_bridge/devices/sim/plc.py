@@ -34,6 +34,11 @@ class Physics(Protocol):
     def clear_storage(self, storage: int) -> None: ...
     def step(self, dt_s: float) -> None: ...
     def signals(self) -> dict[str, Any]: ...
+    def retained(self) -> dict[str, Any]: ...
+    def drying_kind(self, storage: int) -> str | None: ...
+
+
+RETAIN_EVERY_S = 0.25  # wall seconds between two saves of the physics' retained state with the floor
 
 
 class SimPlc(SimDevice):
@@ -54,16 +59,32 @@ class SimPlc(SimDevice):
         self._last_full = 0.0
         self._storage_kind: dict[int, str] = {}
         self._last_coat = "cream"  # what a shoe put in a storage dries: cream or solvent
+        self._last_retained = time.monotonic()
         floor.listeners.append(self._on_floor)
         if resume:
             # the plant starts with shoes already hanging (the service restarted): they dry on from now
             self.contact_work_kj.update({n: float(w) for n, w in floor.retained.get("contact_work_kj", {}).items()
                                          if n in self.contact_work_kj})
+            if floor.retained.get("last_coat") in ("cream", "solvent"):
+                self._last_coat = str(floor.retained["last_coat"])
+            self._adopt_drying()
             self._on_floor("storages")
+
+    def _adopt_drying(self) -> None:
+        """Shoes whose coat the physics kept (a restarted plant) dry on from where they were, not from wet."""
+        for idx, shoe in self.floor.storages.items():
+            kind = self.physics.drying_kind(idx)
+            if kind is None:
+                continue
+            if shoe is None:  # the floor says the shoe left: its coat left with it
+                self.physics.clear_storage(idx)
+            else:
+                self._storage_kind[idx] = kind
 
     def close(self) -> None:
         if self._on_floor in self.floor.listeners:
             self.floor.listeners.remove(self._on_floor)
+            self._retain()  # the latest state, not the last periodic save (reads cached outputs only)
 
     def restarted(self) -> SimPlc:
         """The same PLC after a power cycle: set points and outputs lost, retentive data kept."""
@@ -179,7 +200,17 @@ class SimPlc(SimDevice):
                 self.contact_work_kj[n] += float(signals.get(f"{n}.contact_power_w", 0.0)) * (now - last) / 1000.0
             self.floor.retained["contact_work_kj"] = dict(self.contact_work_kj)  # retentive: kept with the floor
             last = now
+            if time.monotonic() - self._last_retained >= RETAIN_EVERY_S:
+                self._retain()
             self._publish_changes()
+
+    def _retain(self) -> None:
+        """Keep what the plant's physics keeps across a restart (felt, wax, cream, drying) with the floor."""
+        self._last_retained = time.monotonic()
+        self.floor.retained["physics"] = self.physics.retained()
+        self.floor.retained["physics_ts"] = self.clock.now()  # when: a restarted plant lets the gap pass
+        self.floor.retained["last_coat"] = self._last_coat
+        self.floor.save()
 
     def _publish_changes(self) -> None:
         values = dict(self.physics.signals())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import socket
 import tempfile
 from dataclasses import dataclass, replace
@@ -27,7 +28,7 @@ from plant_bridge.devices.sim.plc import SimPlc
 from plant_bridge.devices.sim.robot import SimRobot
 from plant_bridge.devices.sim.scada import SimScada
 from twin.cell import Cell
-from twin.fmu import PlantPhysics
+from twin.fmu import PlantCommandError, PlantPhysics
 from twin.robot import load_robot
 from twin.taught import TaughtPositions
 
@@ -87,7 +88,7 @@ class SimServers:
         )
 
     async def start(self) -> None:
-        self.physics = PlantPhysics(self.cell)  # builds the FMUs on first use (cached)
+        self.physics = self._physics()  # builds the FMUs on first use (cached)
         robot = load_robot(self.cell)
         taught = TaughtPositions(self.cell, robot)
         self.robot = SimRobot(self.clock, self.floor, self.cell, robot, taught, self.modules_dir,
@@ -106,6 +107,29 @@ class SimServers:
         await asyncio.gather(self.plc_server.start(), self.scada_server.start())
         log.info("simulated plant: plc %s, scada %s, robot line %s, FTP %s", self.plc_server.url,
                  self.scada_server.url, self.line.url, self.ftp.url)
+
+    def _physics(self) -> PlantPhysics:
+        """The plant's physics, from what the floor retained when there is such (a restarted plant).
+
+        The shoes in the storages dry on for the simulation time the plant was down.
+        """
+        kept = self.floor.retained.get("physics")
+        if not kept:
+            return PlantPhysics(self.cell)
+        try:
+            physics = PlantPhysics(self.cell, retained=kept)
+        except PlantCommandError as e:
+            log.warning("simulated plant: its retained state is unusable (%s); starting from new", e)
+            return PlantPhysics(self.cell)
+        try:
+            down_s = self.clock.now() - float(self.floor.retained.get("physics_ts", self.clock.now()))
+        except (TypeError, ValueError):
+            down_s = 0.0
+        if 0.0 < down_s < math.inf:
+            physics.rest(down_s)
+        log.info("simulated plant: restored its physics at t=%.1f s, %.1f s after it was kept", physics.time_s,
+                 max(0.0, down_s))
+        return physics
 
     def _true_radius_mm(self, tool: str) -> float:
         """The felt's real radius, as the physics wears it (what a probe or a contact meets)."""
