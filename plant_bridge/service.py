@@ -156,6 +156,7 @@ class CellService:
             self.operation = CellOperation(bus, self.state, gated, links=DEVICES)
             self.operation.attach(self.controller)
             self.intake = Intake(book, self._validate, self._on_new_order, self._on_cancel)
+            self._restore()  # the orders the store knows first: a new order cannot overtake its own restored record
             self._mes_sub = bus.subscribe_async(self.keys.mes_orders_any, loop, self.intake.handle)
 
             plant = open_plant(opts.mode, cell, self.clock, self._endpoints(), state_dir=opts.state_dir,
@@ -164,7 +165,6 @@ class CellService:
             self.plant = plant
             self.operation.start()
             self.opcua = await self._start_opcua()
-            self._restore()
             self._tasks.append(asyncio.create_task(self.controller.run(), name="controller"))
             self.operator_view = OperatorView(self, opts.ui_port, control=opts.ui_control)
             await self.operator_view.start()
