@@ -54,7 +54,7 @@ from plant_bridge.plans import (
     load_plan_text,
     plan_for_model,
 )
-from plant_bridge.program_store import ProgramStore
+from plant_bridge.program_store import ProgramStore, modules_only
 from plant_bridge.work import Action, ShoeRun, split_visits
 from twin.cell import Cell
 from twin.errors import TwinError
@@ -108,6 +108,7 @@ class Planner:
         self.optimiser_calls = 0  # jobs the optimiser ran for this planner (made a program or not)
         self.optimised = 0  # programs the optimiser made for this planner
         self.reused = 0  # programs used again (memory, store, a shared job)
+        # `plan_order_async` keeps programs' modules only in memory (`modules_only`); `plan_order` whole programs
 
     def set_cell(self, cell: Cell) -> None:
         """The calibrated cell changed: new plans use it (program keys hold tool radii and machine poses)."""
@@ -223,16 +224,19 @@ class Planner:
         if self.on_program is not None:
             self.on_program(code, message, order_id)
 
-    def _from_store(self, job: ProgramJob) -> tuple[ShoeProgram | None, ProgramJob]:
-        """A stored program as it is (its obstacles unmoved), else the job (to check a stored one again, or make)."""
+    def _from_store(self, job: ProgramJob, modules: bool = False) -> tuple[ShoeProgram | None, ProgramJob]:
+        """A stored program as it is (its obstacles unmoved), else the job (to check a stored one again, or make).
+
+        `modules`: a program found is read without its paths and report (`modules_only`)."""
         if self.store is None:
             return None, job
-        stored = self.store.get(job.key)
+        stored = self.store.get(job.key, modules)
         if stored is None:
             return None, job
         if stored.calibration == job.calibration:
             return stored.program, job
-        return None, dataclasses.replace(job, check=stored.program)
+        full = self.store.get(job.key) if modules else stored  # the twin replays the whole program
+        return None, job if full is None else dataclasses.replace(job, check=full.program)
 
     def _result(self, job: ProgramJob, result: JobResult, order_id: str) -> ShoeProgram | None:
         if not result.checked_only:
@@ -272,7 +276,7 @@ class Planner:
         job = self.job(order, side, plan)
         what = f"{job.model} {job.size_eu:g} {job.side}"
         program = self._cached(job.key)
-        if program is not None:
+        if program is not None and (program.paths or not program.modules):  # a whole one, not `modules_only`
             self._tell("program-reused", f"program {job.key} ({what}) reused from memory", order.order_id)
             return program
         program, job = self._from_store(job)
@@ -343,7 +347,7 @@ class Planner:
     async def _obtain(self, job: ProgramJob, order_id: str) -> tuple[ShoeProgram | None, str | None]:
         """(program, None) from the store or a worker, else (None, the reason)."""
         what = f"{job.model} {job.size_eu:g} {job.side}"
-        program, job = await asyncio.to_thread(self._from_store, job)
+        program, job = await asyncio.to_thread(self._from_store, job, True)
         if program is not None:
             self._keep(job.key, program)
             self._tell("program-reused", f"program {job.key} ({what}) reused from the state folder", order_id)
@@ -356,7 +360,8 @@ class Planner:
 
     def _make_here(self, job: ProgramJob) -> JobResult:
         robot, taught = self._robot()
-        return make_program(job, robot, taught.q_home)
+        result = make_program(job, robot, taught.q_home)
+        return result if result.program is None else dataclasses.replace(result, program=modules_only(result.program))
 
 def _plan_reason(e: PlanError) -> str:
     diags = getattr(e, "diagnostics", None)

@@ -5,8 +5,9 @@ description, the shoe (model, size, side, mesh file), the plan's contact steps b
 (`StepDescription`) and the key it is stored under. `make_program` does the heavy part,
 the same in a worker and in-process: the templates projected onto the shoe
 (`project_all`), the optimiser (`optimise_paths`), the PyBullet replay (`verify_in_twin`),
-and the program written to the program store. What comes back (`JobResult`) is the
-`ShoeProgram` (modules, report, paths: some 60 kB) or the reason the shoe cannot be made.
+and the program written to the program store. What comes back from a worker (`JobResult`) is
+the program's RAPID modules (`modules_only`: some 10 kB a path; the store keeps its paths and
+report) or the reason the shoe cannot be made.
 
 `PlanningPool` keeps the workers: a `ProcessPoolExecutor` on the `spawn` context (the
 service has threads, Zenoh and PyBullet, which a fork would copy half-made), at most one
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from plant_bridge.errors import BridgeError
-from plant_bridge.program_store import ProgramStore
+from plant_bridge.program_store import ProgramStore, modules_only
 from twin.cell import Cell
 from twin.errors import TwinError
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
@@ -58,7 +59,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 GENERIC_SHOE_KEY = "S"  # programs are made for any shoe of the same kind; modules get each shoe's names
-WORKER_NICE = 5  # the optimiser yields the cores to the service and the plant when they need them
+WORKER_NICE = 10  # the optimiser yields the cores to the service and the plant when they need them
 _PARENT_POLL_S = 0.5
 
 
@@ -190,8 +191,12 @@ def _init_worker(cell: Cell, parent_pid: int) -> None:
 
 
 def _run_job(job: ProgramJob) -> JobResult:
+    """A job in a worker; what goes back is the program's modules (the store has its paths and report)."""
     robot, q_home = _robot_for(job.cell)
-    return make_program(job, robot, q_home)
+    result = make_program(job, robot, q_home)
+    if result.program is None:
+        return result
+    return dataclasses.replace(result, program=modules_only(result.program))
 
 
 def _ready() -> int:

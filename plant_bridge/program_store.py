@@ -31,7 +31,7 @@ import numpy as np
 
 from twin.optimiser import PathResult, ShoeProgram
 
-__all__ = ["FORMAT", "StoredProgram", "ProgramStore", "encode_program", "decode_program"]
+__all__ = ["FORMAT", "StoredProgram", "ProgramStore", "encode_program", "decode_program", "modules_only"]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +46,29 @@ class StoredProgram:
     program: ShoeProgram
     calibration: str  # `calibration_digest` of the cell the program was verified in
     made_unix: float
+
+
+def modules_only(program: ShoeProgram) -> ShoeProgram:
+    """The program without its paths and report (what the service keeps in memory: the modules, some 10 kB a path)."""
+    return ShoeProgram(program.model, program.size_eu, program.side, program.method, program.shoe_key, {},
+                       dict(program.modules), {})
+
+
+class _Modules(msgspec.Struct):
+    model: str
+    size_eu: float
+    side: str
+    method: str
+    shoe_key: str
+    modules: dict[str, str]
+
+
+class _ModulesFile(msgspec.Struct):
+    format: int
+    key: str
+    calibration: str
+    made_unix: float
+    program: _Modules
 
 
 def _plain(value: Any) -> Any:
@@ -87,9 +110,19 @@ def encode_program(program: ShoeProgram, key: str = "", calibration: str = "", m
     return _encoder.encode(doc)
 
 
-def decode_program(data: bytes) -> StoredProgram:
-    """The stored program of `encode_program`'s bytes; ValueError when they are not one."""
+def decode_program(data: bytes, modules: bool = False) -> StoredProgram:
+    """The stored program of `encode_program`'s bytes; ValueError when they are not one.
+
+    `modules`: only the modules (`modules_only`); the paths' arrays and the report are skipped unread.
+    """
     try:
+        if modules:
+            head = msgspec.msgpack.decode(data, type=_ModulesFile)
+            if head.format != FORMAT:
+                raise ValueError(f"not a program file of format {FORMAT}")
+            m = head.program
+            program = ShoeProgram(m.model, float(m.size_eu), m.side, m.method, m.shoe_key, {}, m.modules, {})
+            return StoredProgram(head.key, program, head.calibration, head.made_unix)
         doc = msgspec.msgpack.decode(data)
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise ValueError(f"not a program file of format {FORMAT}")
@@ -101,7 +134,7 @@ def decode_program(data: bytes) -> StoredProgram:
         program = ShoeProgram(p["model"], float(p["size_eu"]), p["side"], p["method"], p["shoe_key"], paths,
                               dict(p["modules"]), p["report"])
         return StoredProgram(str(doc["key"]), program, str(doc["calibration"]), float(doc["made_unix"]))
-    except (msgspec.DecodeError, KeyError, TypeError, ValueError) as e:
+    except (msgspec.DecodeError, msgspec.ValidationError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"not a stored program: {e}") from None
 
 
@@ -118,8 +151,11 @@ class ProgramStore:
             raise ValueError(f"a program key is 16 to 128 lowercase hex digits, not {key!r}")
         return self.folder / f"{key}{self.SUFFIX}"
 
-    def get(self, key: str) -> StoredProgram | None:
-        """The program stored under `key`, else None (also for a file that cannot be read)."""
+    def get(self, key: str, modules: bool = False) -> StoredProgram | None:
+        """The program stored under `key`, else None (also for a file that cannot be read).
+
+        `modules`: the program's modules only (`modules_only`), read without its paths and report.
+        """
         path = self.path(key)
         try:
             data = path.read_bytes()
@@ -129,7 +165,7 @@ class ProgramStore:
             log.warning("program store: %s: %s", path, e)
             return None
         try:
-            stored = decode_program(data)
+            stored = decode_program(data, modules)
         except ValueError as e:
             log.warning("program store: %s: %s; the program is made again", path, e)
             return None

@@ -72,6 +72,10 @@ def test_a_stored_program_reads_back_the_same(tmp_path: Path, toe_program) -> No
             else:
                 assert a == b, f.name
     assert got.feasible == want.feasible and store.keys() == [key]
+    slim = store.get(key, modules=True)  # what the service keeps in memory
+    assert slim is not None and slim.calibration == "calib"
+    assert dict(slim.program.modules) == dict(want.modules) and slim.program.paths == {} and slim.program.report == {}
+    assert (slim.program.model, slim.program.size_eu, slim.program.side) == (want.model, want.size_eu, want.side)
 
 
 def test_a_damaged_or_foreign_file_is_no_program(tmp_path: Path, toe_program) -> None:  # noqa: ANN001
