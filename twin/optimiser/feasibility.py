@@ -5,21 +5,24 @@ within the contract's 0.5 mm and 1 degree, checked with pinocchio's forward kine
 every joint is inside its limits, the manipulability is at least `manip_min`, nothing
 but the intended contact comes closer than `clearance_min`, and no joint jumps more than
 `max_joint_step_rad` between neighbouring points (a branch flip the controller cannot
-follow). Otherwise the reason names the first point that fails, the constraint that
-binds, the criteria that fight there (paper section 7: "the collision avoidance pushes
-joints toward the joint limits ... a feasible solution does not exist") and a suggestion.
+follow), and on a felt roller the shoe's surface lies nowhere deeper in the felt than the
+pressing depth + 1 mm (`twin.optimiser.penetration`, the mesh's own geometry). Otherwise the
+reason names the first point that fails, the constraint that binds, the criteria that fight
+there (paper section 7: "the collision avoidance pushes joints toward the joint limits ... a
+feasible solution does not exist") and a suggestion.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.kinematics import BatchKinematics
+from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
 from twin.optimiser.redundancy import Gains, PathState
-from twin.optimiser.tasks import PARAMS, PathTask
+from twin.optimiser.tasks import PARAMS, TILT_X, TILT_Y, PathTask
 from twin.robot import Robot
 
 __all__ = [
@@ -30,6 +33,8 @@ __all__ = [
     "evaluate_path",
     "describe",
     "unreachable",
+    "felt_violation",
+    "only_the_felt_binds",
 ]
 
 POSITION_TOL_M = 0.0005  # the contract's check
@@ -47,6 +52,9 @@ _SUGGEST = {
     "covers it",
     "accuracy": "the solver did not converge there; report this path and shoe to the cell's engineer",
 }
+_SUGGEST_FELT = ("the shoe's surface there curves more tightly than the pressed felt: lower the step's force "
+                 "(the pressing depth is force / compliance), allow an orientation tolerance (tilt=) so the felt can "
+                 "follow the shoe, or turn the template's yaw so the felt's axis runs along the shoe's curvature")
 
 
 @dataclass(frozen=True)
@@ -55,6 +63,7 @@ class Violation:
     constraint: str  # reach | limit | singularity | collision | jump | accuracy
     detail: str
     fight: str | None = None
+    suggestion: str | None = None  # None: the constraint's usual one
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,7 @@ class Evaluation:
     min_manipulability: float
     missing_pairs: tuple[int, ...]  # close pairs the solver did not consider
     close_points: tuple[int, ...] = ()  # points closer than `clearance_active` to something
+    contact_depths: np.ndarray | None = None  # (N,) [m] how deep the shoe lies in a roller's felt (None: no roller)
 
     @property
     def feasible(self) -> bool:
@@ -126,8 +136,12 @@ def evaluate_path(
     collision: CollisionModel | None,
     pairs: np.ndarray,
     considered: np.ndarray,
+    surface: ShoeSurface | None = None,
 ) -> Evaluation:
-    """The hard constraints at every point of a solved path, and its figures for the report."""
+    """The hard constraints at every point of a solved path, and its figures for the report.
+
+    With the shoe's `surface`, a roller's path is also held to the felt's depth (`felt_violation`).
+    """
     v: list[Violation] = []
     q = st.q
     lo, hi = robot.lower, robot.upper
@@ -173,12 +187,52 @@ def evaluate_path(
         cons = set(int(k) for k in considered)
         missing = tuple(sorted({c.pair for c in close if c.pair not in cons}))
         close_pts = tuple(sorted({c.point for c in close}))
+    depths = None
+    if surface is not None and task.tool.is_roller:
+        depths = felt_depths(surface, task.tool, st.T_flange @ np.linalg.inv(task.T_shoe_flange)[None],
+                             task.tool.depth_m - DEPTH_SLACK_M)
+        felt = felt_violation(task, depths, surface)
+        if felt is not None:
+            v.append(felt)
     v.sort(key=lambda x: x.point)
-    v = [Violation(x.point, x.constraint, x.detail, _fight(robot, task, st, gains, x.point, collision)) for x in v]
+    v = [replace(x, fight=_fight(robot, task, st, gains, x.point, collision)) for x in v]
     travel = float(np.abs(np.diff(q, axis=0)).sum()) if len(q) > 1 else 0.0
     i_m = int(np.argmin(st.manip))
     return Evaluation(tuple(v), travel, float(min_clear), nearest, float(robot.manipulability(q[i_m])), missing,
-                      close_pts)
+                      close_pts, depths)
+
+
+def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
+    """Whether the felt's depth is all that fails and nothing the optimiser may change can help.
+
+    Without a free tilt the shoe's pose against the felt is the primary task's alone: the contact
+    angle turns shoe and contact together about the roller's axis, and the roller is a cylinder.
+    """
+    tilts = bool(task.free[TILT_X] or task.free[TILT_Y])
+    return bool(evaluation.violations) and not tilts and all(
+        v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
+
+
+def felt_violation(task: PathTask, depths: np.ndarray, surface: ShoeSurface) -> Violation | None:
+    """The first point where the shoe lies deeper in the roller's felt than the pressing depth + 1 mm, if any.
+
+    The measured depths (to the mesh's samples) plus what the surface can hide between its
+    samples (`ShoeSurface.sag_m`) must stay within the allowance.
+    """
+    tool = task.tool
+    allowed = tool.depth_m + DEPTH_SLACK_M
+    sag = surface.sag_m(tool.radius_m - allowed)
+    bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) + sag > allowed)
+    if len(bad) == 0:
+        return None
+    i = int(bad[0])
+    span = f"point {bad[0] + 1}" if len(bad) == 1 else f"points {bad[0] + 1} to {bad[-1] + 1}"
+    worst = int(bad[np.argmax(depths[bad])])
+    return Violation(i, "collision", f"the shoe lies {depths[i] * 1000:.2f} mm deep in the felt of {tool.name}, "
+                                     f"{(depths[i] - allowed) * 1000:.2f} mm deeper than the pressing depth "
+                                     f"{tool.depth_m * 1000:.2f} mm + {DEPTH_SLACK_M * 1000:.0f} mm allows "
+                                     f"({span} of {len(depths)} too deep, the deepest {depths[worst] * 1000:.2f} mm "
+                                     f"at point {worst + 1})", suggestion=_SUGGEST_FELT)
 
 
 def describe(task: PathTask, violation: Violation) -> str:
@@ -189,7 +243,7 @@ def describe(task: PathTask, violation: Violation) -> str:
             f"{p[2]:.1f}] mm in the shoe): {violation.constraint}: {violation.detail}")
     if violation.fight:
         text += f"; {violation.fight}"
-    return text + f"; suggestion: {_SUGGEST[violation.constraint]}"
+    return text + f"; suggestion: {violation.suggestion or _SUGGEST[violation.constraint]}"
 
 
 def unreachable(task: PathTask, point: int) -> Violation:

@@ -16,8 +16,9 @@ import numpy as np
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.dls import dls_path
 from twin.optimiser.errors import UnknownMethod
-from twin.optimiser.feasibility import Evaluation, describe, evaluate_path, unreachable
+from twin.optimiser.feasibility import Evaluation, describe, evaluate_path, only_the_felt_binds, unreachable
 from twin.optimiser.kinematics import BatchKinematics
+from twin.optimiser.penetration import ShoeSurface
 from twin.optimiser.redundancy import Gains, PathState, Solver
 from twin.optimiser.seeding import ClearanceScore, seeds
 from twin.optimiser.tasks import METHODS, N_PARAMS, PathTask
@@ -61,8 +62,16 @@ def path_times(robot: Robot, q: np.ndarray, points: np.ndarray, speed_m_s: float
 class PathOptimiser:
     """Optimises paths for one shoe; not thread-safe (one per worker: it owns a `Robot` and fcl objects)."""
 
-    def __init__(self, robot: Robot, collision: CollisionModel | None, gains: Gains | None = None) -> None:
+    def __init__(
+        self,
+        robot: Robot,
+        collision: CollisionModel | None,
+        gains: Gains | None = None,
+        surface: ShoeSurface | None = None,
+    ) -> None:
+        """`surface`, the shoe's mesh: a roller's path is held to the felt's depth (None: not checked)."""
         self.robot = robot
+        self.surface = surface
         self.kin = BatchKinematics(robot)
         self.gains = gains or Gains()
         self.collision = collision
@@ -81,7 +90,7 @@ class PathOptimiser:
         pairs = self._pairs(task)
         if method == "dls":
             st = dls_path(self.robot, self.kin, task, seed_q)
-            ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, pairs)
+            ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, pairs, self.surface)
             return self._solution(task, method, st, ev, 0, t0)
         best: tuple[tuple, PathState, Evaluation, int] | None = None
         first_gap: int | None = None
@@ -94,18 +103,20 @@ class PathOptimiser:
             st, iters = self.solver.solve(task, seed.s, seed.branch, seed.q, considered)
             if st is None:
                 continue
-            ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered)
+            ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,
+                                   self.surface)
             hits = tuple(v.point for v in ev.violations if v.constraint == "collision")
             if ev.missing_pairs or hits:  # near something the solver had not considered, or between its samples
                 considered = np.union1d(considered, ev.missing_pairs).astype(int)
                 st2, more = self.solver.solve(task, st.s, seed.branch, st.q, considered, ev.close_points)
                 if st2 is not None:
                     st, iters = st2, iters + more
-                    ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered)
+                    ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,
+                                   self.surface)
             rank = (not ev.feasible, len(ev.violations), ev.joint_travel)
             if best is None or rank < best[0]:
                 best = (rank, st, ev, iters)
-            if ev.feasible:
+            if ev.feasible or only_the_felt_binds(task, ev):  # no other seed changes how the shoe meets the felt
                 break
         if best is None:
             v = unreachable(task, first_gap or 0)

@@ -39,6 +39,7 @@ class PathResult:
     seconds: float
     speed_mm_s: float
     depth_m: float
+    contact_depths_m: np.ndarray | None = None  # (N,) how deep the shoe lies in a roller's felt (None: not a roller)
 
     @property
     def duration_s(self) -> float:

@@ -35,6 +35,7 @@ from twin.optimiser.collision import CollisionModel
 from twin.optimiser.errors import StepError, UnknownMethod
 from twin.optimiser.optimise import PathOptimiser, PathSolution, path_times
 from twin.optimiser.path_result import PathResult
+from twin.optimiser.penetration import ShoeSurface
 from twin.optimiser.redundancy import Gains
 from twin.optimiser.report import shoe_report
 from twin.optimiser.tasks import CONTACT, METHODS, StepSpec, path_task, pressing_depth_m, tool_contact
@@ -242,7 +243,8 @@ def optimise_paths(
     side = validate_side(side)
     key = key or shoe_key(model, size, side)
     surface = mesh if mesh is not None else shoe_mesh(cell, model, size, side, mesh_path)
-    optimiser = PathOptimiser(robot, CollisionModel(cell, robot, surface), gains)
+    optimiser = PathOptimiser(robot, CollisionModel(cell, robot, surface), gains,
+                              ShoeSurface(surface.vertices, surface.faces))
     seed = np.asarray(q_seed if q_seed is not None else HOME_SEED, dtype=float)
     results: dict[tuple[int, str], PathResult] = {}
     modules: dict[str, str] = {}
@@ -283,6 +285,7 @@ def optimise_paths(
                 seconds=sol.seconds,
                 speed_mm_s=speed,
                 depth_m=depth,
+                contact_depths_m=ev.contact_depths if ev else None,
             )
             if name is not None:
                 modules[name] = _module_text(cell, robot, name, sol, step, speed, key)

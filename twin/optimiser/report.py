@@ -41,6 +41,7 @@ def _vec(v: np.ndarray, digits: int) -> list[float | None]:
 
 def path_entry(r: PathResult) -> dict[str, Any]:
     points = []
+    depths = r.contact_depths_m
     for i in range(len(r.targets)):
         q = r.q[i]
         T = r.tcp[i]
@@ -49,6 +50,7 @@ def path_entry(r: PathResult) -> dict[str, Any]:
             "normal": _vec(r.normals[i], 9),
             "joints": None if not np.all(np.isfinite(q)) else _vec(q, 9),
             "tcp": {"position": _vec(T[:3, 3], 7), "quaternion": _vec(matrix_to_quat(T[:3, :3]), 9)},
+            "contact_depth_mm": None if depths is None else _num(depths[i] * 1000.0, 4),
         })
     return {
         "path": r.path,

@@ -1,0 +1,127 @@
+"""How deep the shoe's surface lies in the felt of the roller working it, from the mesh's own geometry.
+
+The primary task places only the template's point on the felt pressed by the pressing depth
+(force / compliance); the shoe's surface around it can bulge deeper (a vamp curved more
+tightly than the pressed felt, a ridge across the roller). The contract allows the shoe to lie
+at most 1 mm deeper than `depth_mm` anywhere (CONTRACT.md section 6).
+
+The felt is the roller's unpressed cylinder: its centre and axis (`ToolContact.centre`,
+`.axis`), radius and width. A point p of the shoe, carried into the base by T_base_shoe, lies
+
+    depth(p) = radius - |v - (v . axis) axis|,   v = p - centre,   |v . axis| <= width / 2,
+
+deep in it (outside the band it is not in the felt). The depth of the shoe is the largest
+over its surface. `ShoeSurface` samples the mesh's triangles on a barycentric grid at most
+`spacing_m` apart (the vertices among them); between samples the surface can lie deeper by
+at most `sag_m` (the radial distance's curvature is 1 / distance: a triangle of edge h strays
+h^2 / (2 g) from the linear interpolation of its corners, g the distance to the axis).
+Only samples that can be deeper than `floor_m` are looked at: those within
+sqrt((radius - floor)^2 + (width / 2)^2) of the centre, found with a KD-tree, a chunk of
+neighbouring path points at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from twin.optimiser.tasks import ToolContact
+
+__all__ = ["DEPTH_SLACK_M", "SAMPLE_SPACING_M", "ShoeSurface", "felt_depths"]
+
+DEPTH_SLACK_M = 0.001  # CONTRACT.md section 6: the shoe lies within 1 mm of the pressing depth in the tool
+SAMPLE_SPACING_M = 0.0025  # [m] at most this between neighbouring samples of a triangle
+_CHUNK = 8  # path points whose samples are selected together
+
+
+def _grid(level: int) -> np.ndarray:
+    """(K, 3) barycentric coordinates i/L, j/L, k/L with i + j + k = L (the corners among them)."""
+    return np.array([(i, j, level - i - j) for i in range(level + 1) for j in range(level + 1 - i)],
+                    dtype=float) / level
+
+
+class ShoeSurface:
+    """A shoe's surface (its frame, metres): its vertices and faces, each face sampled at most `spacing_m` apart."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, spacing_m: float = SAMPLE_SPACING_M) -> None:
+        self.vertices = np.asarray(vertices, dtype=float)
+        self.faces = np.asarray(faces, dtype=int)
+        tri = self.vertices[self.faces]  # (F, 3, 3)
+        self.edge_m = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)  # (F,) longest edge
+        levels = np.maximum(np.ceil(self.edge_m / spacing_m).astype(int), 1)
+        k_max = (levels.max(initial=1) + 1) * (levels.max(initial=1) + 2) // 2
+        self.samples = np.repeat(tri[:, :1], k_max, axis=1)  # (F, K, 3), padded with the first corner
+        for level in np.unique(levels):
+            grid = _grid(int(level))
+            self.samples[levels == level, : len(grid)] = np.einsum("kj,fjc->fkc", grid, tri[levels == level])
+        self.spacing_m = float(np.max(self.edge_m / levels)) if len(levels) else 0.0
+        self.tree = cKDTree(self.vertices)
+        self._col = np.full(len(self.vertices), -1)
+
+    def sag_m(self, distance_m: float) -> float:
+        """[m] how much deeper than its samples the surface can lie at `distance_m` from the felt's axis."""
+        return self.spacing_m**2 / (6.0 * max(distance_m, 1e-6))
+
+
+def _to_segment(v: np.ndarray, axis: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(distance to the axis's segment |t| <= half, whether the point is in the band) of points v (k, M, 3)."""
+    along = np.einsum("kmc,kc->km", v, axis)
+    radial2 = np.maximum(np.einsum("kmc,kmc->km", v, v) - along**2, 0.0)
+    out = np.maximum(np.abs(along) - half, 0.0)
+    return np.sqrt(radial2 + out**2), out == 0.0
+
+
+def felt_depths(surface: ShoeSurface, tool: ToolContact, T_base_shoe: np.ndarray, floor_m: float = 0.0) -> np.ndarray:
+    """(N,) [m] how deep the shoe's samples lie in the roller's unpressed felt at each shoe pose (N, 4, 4).
+
+    Exact (to the samples) where the depth is at least `floor_m`; below it the value is under
+    `floor_m` (0 when no vertex is near). NaN where the pose is NaN (a point out of reach).
+    Per chunk of path points: the vertices near the felt bound every face's depth from its
+    corners (the distance to the axis's segment is convex with curvature 1 / distance, so a
+    face of longest edge h lies at most h^2 / (2 g) deeper than its deepest corner, g the
+    distance less h); only the faces that may beat the deepest corner are sampled.
+    """
+    T = np.asarray(T_base_shoe, dtype=float)
+    out = np.full(len(T), np.nan)
+    r, half = tool.radius_m, tool.width_m / 2.0
+    R = T[:, :3, :3]
+    centre = np.einsum("nji,nj->ni", R, tool.centre[None] - T[:, :3, 3])  # the felt's centre in the shoe's frame
+    axis = np.einsum("nji,j->ni", R, tool.axis)
+    h_max = float(surface.edge_m.max(initial=0.0))
+    reach = math.hypot(max(r - floor_m, 0.0), half) + h_max  # a face farther than this holds nothing deep enough
+    ok = np.flatnonzero(np.isfinite(centre).all(axis=1) & np.isfinite(axis).all(axis=1))
+    col = surface._col
+    for start in range(0, len(ok), _CHUNK):
+        k = ok[start:start + _CHUNK]
+        c, a = centre[k], axis[k]
+        mid = c.mean(axis=0)
+        idx = np.asarray(surface.tree.query_ball_point(mid, reach + float(np.linalg.norm(c - mid, axis=1).max())),
+                         dtype=int)
+        out[k] = 0.0
+        if len(idx) == 0:
+            continue
+        col[idx] = np.arange(len(idx))
+        try:
+            faces = np.flatnonzero((col[surface.faces] >= 0).all(axis=1))
+            dist, band = _to_segment(surface.vertices[idx][None] - c[:, None], a, half)  # (k, M)
+            best = np.max(np.where(band, r - dist, -np.inf), axis=1, initial=0.0)
+            best = np.maximum(best, 0.0)
+            if len(faces) == 0:
+                out[k] = best
+                continue
+            corner = dist[:, col[surface.faces[faces]]].min(axis=2)  # (k, F') nearest corner to the axis
+            h = surface.edge_m[faces][None]
+            bound = r - corner + h**2 / (6.0 * np.maximum(corner - h, 1e-3))
+            pi, fi = np.nonzero(bound >= np.maximum(best, floor_m)[:, None])
+        finally:
+            col[idx] = -1
+        if len(pi):
+            pts = surface.samples[faces[fi]] - c[pi][:, None]  # (P, K, 3)
+            along = np.einsum("pkc,pc->pk", pts, a[pi])
+            radial2 = np.einsum("pkc,pkc->pk", pts, pts) - along**2
+            deep = np.where(np.abs(along) <= half, r - np.sqrt(np.maximum(radial2, 0.0)), -np.inf).max(axis=1)
+            np.maximum.at(best, pi, deep)
+        out[k] = best
+    return out
