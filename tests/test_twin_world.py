@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -56,3 +58,26 @@ def test_state_mirrors_unknown_signals_and_robot_semantics() -> None:
     assert len(snap["storages"]) == 18
     st.apply_io("robot", "joints", ["bad"] * 6, 14.0)  # refused quietly, kept as io
     assert st.snapshot()["robot"]["joints"] == [0.1] * 6
+
+
+def test_a_killed_world_leaves_nothing_in_the_temp_folder(tmp_path: Path) -> None:
+    """A process holding a world is killed with SIGKILL: its temp folder is as empty as before."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    code = ("from twin.cell import load_cell\nfrom twin.robot import load_robot\nfrom twin.world import TwinWorld\n"
+            "import sys, time\ncell = load_cell()\nw = TwinWorld(cell, load_robot(cell).urdf())\n"
+            "print('ready', flush=True)\ntime.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(tmpdir)})
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        assert proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert list(tmpdir.iterdir()) == []

@@ -46,10 +46,12 @@ class TwinWorld:
         with c_output_silenced():  # connecting prints `argv[0]=` on stdout
             self.client = BulletClient(connection_mode=pybullet.DIRECT)
         self.client.setGravity(0, 0, 0)
-        self._tmp = tempfile.TemporaryDirectory(prefix="twin-")
-        urdf_path = Path(self._tmp.name) / "robot.urdf"
-        urdf_path.write_text(robot_urdf)
-        self.robot_id = self.client.loadURDF(str(urdf_path), useFixedBase=True)
+        # PyBullet reads the URDF (primitives only) when it loads it: the file is gone again at once, so a
+        # process that is killed leaves nothing in the temp folder
+        with tempfile.TemporaryDirectory(prefix="twin-") as tmp:
+            urdf_path = Path(tmp) / "robot.urdf"
+            urdf_path.write_text(robot_urdf)
+            self.robot_id = self.client.loadURDF(str(urdf_path), useFixedBase=True)
         self.joint_ids = [
             j for j in range(self.client.getNumJoints(self.robot_id))
             if self.client.getJointInfo(self.robot_id, j)[2] == pybullet.JOINT_REVOLUTE
@@ -222,7 +224,6 @@ class TwinWorld:
                 self.client.disconnect()
             except pybullet.error:
                 pass
-            self._tmp.cleanup()
 
     def __enter__(self) -> TwinWorld:
         return self
