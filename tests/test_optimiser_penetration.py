@@ -115,8 +115,8 @@ def test_a_vamp_deeper_in_the_felt_than_allowed_is_infeasible_and_says_where() -
     point, depth, excess = int(m.group(1)), float(m.group(2)), float(m.group(3))
     assert depth == pytest.approx(40.0 / 2.1 + 1.0 + excess, abs=0.011)
     entries = {e["path"]: e for e in program.report["paths"]}
-    assert entries["vamp"]["points"][point - 1]["contact_depth_mm"] == pytest.approx(depth, abs=0.005)
+    assert entries["vamp"]["contact_depths_mm"][point - 1] == pytest.approx(depth, abs=0.005)
     # the toe is feasible and its report says how deep it lies, within 1 mm of depth_mm (CONTRACT section 6)
     assert toe.feasible
-    got = [p["contact_depth_mm"] for p in entries["toe"]["points"]]
-    assert all(abs(d - entries["toe"]["depth_mm"]) <= 1.0 for d in got)
+    got = entries["toe"]["contact_depths_mm"]
+    assert len(got) == len(entries["toe"]["points"]) and all(abs(d - entries["toe"]["depth_mm"]) <= 1.0 for d in got)

@@ -11,7 +11,8 @@ roll and pitch when it has them); `tcp` is the contact frame actually used (for 
 roller with the variable TCP, the point on the circumference), in the base frame, z out
 of the tool towards the shoe, moved by the pressing depth. Beside the contract's keys
 each path carries `step_index`, `step`, `module`, `method`, `depth_mm`, `speed_mm_s`,
-`duration_s` and `contact_angles_deg`; a point out of reach has `joints: null`.
+`duration_s`, `contact_angles_deg` and `contact_depths_mm` (how deep the shoe lies in a roller's
+felt at each point, `twin.optimiser.penetration`; null on other tools); a point out of reach has `joints: null`.
 Numbers are rounded to what they mean (0.1 um, 1e-9 rad); non-finite figures are null.
 """
 
@@ -41,7 +42,6 @@ def _vec(v: np.ndarray, digits: int) -> list[float | None]:
 
 def path_entry(r: PathResult) -> dict[str, Any]:
     points = []
-    depths = r.contact_depths_m
     for i in range(len(r.targets)):
         q = r.q[i]
         T = r.tcp[i]
@@ -50,7 +50,6 @@ def path_entry(r: PathResult) -> dict[str, Any]:
             "normal": _vec(r.normals[i], 9),
             "joints": None if not np.all(np.isfinite(q)) else _vec(q, 9),
             "tcp": {"position": _vec(T[:3, 3], 7), "quaternion": _vec(matrix_to_quat(T[:3, :3]), 9)},
-            "contact_depth_mm": None if depths is None else _num(depths[i] * 1000.0, 4),
         })
     return {
         "path": r.path,
@@ -69,6 +68,7 @@ def path_entry(r: PathResult) -> dict[str, Any]:
         "speed_mm_s": _num(r.speed_mm_s, 3),
         "duration_s": _num(r.duration_s, 4),
         "contact_angles_deg": _vec(np.degrees(r.contact_angles), 4),
+        "contact_depths_mm": None if r.contact_depths_m is None else _vec(r.contact_depths_m * 1000.0, 4),
     }
 
 
