@@ -120,3 +120,26 @@ def test_a_vamp_deeper_in_the_felt_than_allowed_is_infeasible_and_says_where() -
     assert toe.feasible
     got = entries["toe"]["contact_depths_mm"]
     assert len(got) == len(entries["toe"]["points"]) and all(abs(d - entries["toe"]["depth_mm"]) <= 1.0 for d in got)
+
+
+def test_the_contact_angle_does_not_change_how_deep_the_shoe_lies() -> None:
+    """The optimiser measures a tilt-free roller path once, at contact angle 0: the felt is a cylinder."""
+    from twin.optimiser.collision import CollisionModel
+    from twin.optimiser.optimise import PathOptimiser
+    from twin.optimiser.tasks import path_task, pressing_depth_m, tool_contact
+    from twin.shoes import shoe_mesh
+    from twin.taught import HOME_SEED
+
+    cell = load_cell()
+    robot = load_robot(cell)
+    mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
+    surface = ShoeSurface(mesh.vertices, mesh.faces)
+    toe = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH, names=["toe"])["toe"]
+    task = path_task(cell, toe, tool_contact(cell, "hard-brush", pressing_depth_m(cell, "hard-brush", 40.0)), "paper")
+    sol = PathOptimiser(robot, CollisionModel(cell, robot, mesh), None, surface).optimise(task, "paper",
+                                                                                          np.asarray(HOME_SEED))
+    assert sol.feasible and np.ptp(sol.s[:, 1]) > math.radians(30)  # the contact moved round the felt
+    s0 = np.zeros_like(sol.s)
+    at_zero = felt_depths(surface, task.tool, task.shoe_poses(s0)[0])
+    assert np.allclose(felt_depths(surface, task.tool, sol.T_base_shoe), at_zero, atol=1e-9)
+    assert np.allclose(at_zero, task.tool.depth_m, atol=0.5e-3)  # the toe lies at the pressing depth

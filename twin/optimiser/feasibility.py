@@ -137,10 +137,12 @@ def evaluate_path(
     pairs: np.ndarray,
     considered: np.ndarray,
     surface: ShoeSurface | None = None,
+    depths: np.ndarray | None = None,
 ) -> Evaluation:
     """The hard constraints at every point of a solved path, and its figures for the report.
 
-    With the shoe's `surface`, a roller's path is also held to the felt's depth (`felt_violation`).
+    With the shoe's `surface`, a roller's path is also held to the felt's depth (`felt_violation`);
+    `depths` (N,) [m], when given, are the felt's depths already measured for these poses.
     """
     v: list[Violation] = []
     q = st.q
@@ -187,10 +189,10 @@ def evaluate_path(
         cons = set(int(k) for k in considered)
         missing = tuple(sorted({c.pair for c in close if c.pair not in cons}))
         close_pts = tuple(sorted({c.point for c in close}))
-    depths = None
     if surface is not None and task.tool.is_roller:
-        depths = felt_depths(surface, task.tool, st.T_flange @ np.linalg.inv(task.T_shoe_flange)[None],
-                             task.tool.depth_m - DEPTH_SLACK_M)
+        if depths is None:
+            depths = felt_depths(surface, task.tool, st.T_flange @ np.linalg.inv(task.T_shoe_flange)[None],
+                                 task.tool.depth_m - DEPTH_SLACK_M)
         felt = felt_violation(task, depths, surface)
         if felt is not None:
             v.append(felt)
@@ -199,7 +201,7 @@ def evaluate_path(
     travel = float(np.abs(np.diff(q, axis=0)).sum()) if len(q) > 1 else 0.0
     i_m = int(np.argmin(st.manip))
     return Evaluation(tuple(v), travel, float(min_clear), nearest, float(robot.manipulability(q[i_m])), missing,
-                      close_pts, depths)
+                      close_pts, depths if surface is not None and task.tool.is_roller else None)
 
 
 def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:

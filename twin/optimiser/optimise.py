@@ -18,10 +18,10 @@ from twin.optimiser.dls import dls_path
 from twin.optimiser.errors import UnknownMethod
 from twin.optimiser.feasibility import Evaluation, describe, evaluate_path, only_the_felt_binds, unreachable
 from twin.optimiser.kinematics import BatchKinematics
-from twin.optimiser.penetration import ShoeSurface
+from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
 from twin.optimiser.redundancy import Gains, PathState, Solver
 from twin.optimiser.seeding import ClearanceScore, seeds
-from twin.optimiser.tasks import METHODS, N_PARAMS, PathTask
+from twin.optimiser.tasks import METHODS, N_PARAMS, TILT_X, TILT_Y, PathTask
 from twin.robot import Robot
 
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
@@ -92,6 +92,7 @@ class PathOptimiser:
             st = dls_path(self.robot, self.kin, task, seed_q)
             ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, pairs, self.surface)
             return self._solution(task, method, st, ev, 0, t0)
+        depths = self._fixed_felt_depths(task)
         best: tuple[tuple, PathState, Evaluation, int] | None = None
         first_gap: int | None = None
         for seed in seeds(self.kin, task, self.gains, seed_q, keep=2, clearance=self._clearance_score(pairs)):
@@ -104,7 +105,7 @@ class PathOptimiser:
             if st is None:
                 continue
             ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,
-                                   self.surface)
+                                   self.surface, depths)
             hits = tuple(v.point for v in ev.violations if v.constraint == "collision")
             if ev.missing_pairs or hits:  # near something the solver had not considered, or between its samples
                 considered = np.union1d(considered, ev.missing_pairs).astype(int)
@@ -112,7 +113,7 @@ class PathOptimiser:
                 if st2 is not None:
                     st, iters = st2, iters + more
                     ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,
-                                   self.surface)
+                                   self.surface, depths)
             rank = (not ev.feasible, len(ev.violations), ev.joint_travel)
             if best is None or rank < best[0]:
                 best = (rank, st, ev, iters)
@@ -125,6 +126,17 @@ class PathOptimiser:
                                 False, describe(task, v), None, 0, time.perf_counter() - t0)
         _, st, ev, iters = best
         return self._solution(task, method, st, ev, iters, t0)
+
+    def _fixed_felt_depths(self, task: PathTask) -> np.ndarray | None:
+        """(N,) [m] the felt's depths of a roller's path whose tilts are not free, else None.
+
+        Then they are the primary task's alone: the contact angle turns shoe and contact together about
+        the roller's axis and a roller is symmetric under its two rolls, so they are measured once, at s = 0.
+        """
+        if self.surface is None or not task.tool.is_roller or task.free[TILT_X] or task.free[TILT_Y]:
+            return None
+        T_bs, _ = task.shoe_poses(np.zeros((len(task), N_PARAMS)))
+        return felt_depths(self.surface, task.tool, T_bs, task.tool.depth_m - DEPTH_SLACK_M)
 
     def _clearance_score(self, pairs: np.ndarray) -> ClearanceScore | None:
         """Scores a seed's joints on the path's subsample: (points that collide, closeness penalty)."""

@@ -33,7 +33,7 @@ __all__ = ["DEPTH_SLACK_M", "SAMPLE_SPACING_M", "ShoeSurface", "felt_depths"]
 
 DEPTH_SLACK_M = 0.001  # CONTRACT.md section 6: the shoe lies within 1 mm of the pressing depth in the tool
 SAMPLE_SPACING_M = 0.0025  # [m] at most this between neighbouring samples of a triangle
-_CHUNK = 8  # path points whose samples are selected together
+_CHUNK = 24  # path points whose samples are selected together
 
 
 def _grid(level: int) -> np.ndarray:
@@ -56,9 +56,23 @@ class ShoeSurface:
         for level in np.unique(levels):
             grid = _grid(int(level))
             self.samples[levels == level, : len(grid)] = np.einsum("kj,fjc->fkc", grid, tri[levels == level])
+        self.counts = (levels + 1) * (levels + 2) // 2  # (F,) a face's samples: the first `counts` of its row
         self.spacing_m = float(np.max(self.edge_m / levels)) if len(levels) else 0.0
+        order = np.argsort(self.faces[:, 0], kind="stable")  # the faces by their first corner, for selection
+        self._by_first = order
+        self._first_start = np.searchsorted(self.faces[order, 0], np.arange(len(self.vertices) + 1))
         self.tree = cKDTree(self.vertices)
-        self._col = np.full(len(self.vertices), -1)
+        self._col = np.full(len(self.vertices), -1)  # scratch: a vertex's column among the selected ones
+        self._near = np.full(len(self.vertices), np.inf)  # scratch: its least distance to the felt's axis
+
+    def faces_of(self, vertices: np.ndarray) -> np.ndarray:
+        """The faces whose first corner is among `vertices` (so every face whose corners all are)."""
+        lo, hi = self._first_start[vertices], self._first_start[vertices + 1]
+        n = hi - lo
+        if not n.sum():
+            return np.zeros(0, dtype=int)
+        run = np.repeat(lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(n.sum())
+        return self._by_first[run]
 
     def sag_m(self, distance_m: float) -> float:
         """[m] how much deeper than its samples the surface can lie at `distance_m` from the felt's axis."""
@@ -92,7 +106,6 @@ def felt_depths(surface: ShoeSurface, tool: ToolContact, T_base_shoe: np.ndarray
     h_max = float(surface.edge_m.max(initial=0.0))
     reach = math.hypot(max(r - floor_m, 0.0), half) + h_max  # a face farther than this holds nothing deep enough
     ok = np.flatnonzero(np.isfinite(centre).all(axis=1) & np.isfinite(axis).all(axis=1))
-    col = surface._col
     for start in range(0, len(ok), _CHUNK):
         k = ok[start:start + _CHUNK]
         c, a = centre[k], axis[k]
@@ -102,23 +115,26 @@ def felt_depths(surface: ShoeSurface, tool: ToolContact, T_base_shoe: np.ndarray
         out[k] = 0.0
         if len(idx) == 0:
             continue
+        dist, band = _to_segment(surface.vertices[idx][None] - c[:, None], a, half)  # (k, M)
+        best = np.maximum(np.max(np.where(band, r - dist, -np.inf), axis=1, initial=0.0), 0.0)
+        near, col = surface._near, surface._col
+        near[idx] = dist.min(axis=0)
         col[idx] = np.arange(len(idx))
         try:
-            faces = np.flatnonzero((col[surface.faces] >= 0).all(axis=1))
-            dist, band = _to_segment(surface.vertices[idx][None] - c[:, None], a, half)  # (k, M)
-            best = np.max(np.where(band, r - dist, -np.inf), axis=1, initial=0.0)
-            best = np.maximum(best, 0.0)
-            if len(faces) == 0:
-                out[k] = best
-                continue
-            corner = dist[:, col[surface.faces[faces]]].min(axis=2)  # (k, F') nearest corner to the axis
-            h = surface.edge_m[faces][None]
-            bound = r - corner + h**2 / (6.0 * np.maximum(corner - h, 1e-3))
-            pi, fi = np.nonzero(bound >= np.maximum(best, floor_m)[:, None])
+            # a face holds a point deeper than the floor only if every corner is within (radius - floor) + its
+            # longest edge of the axis's segment (the distance is 1-Lipschitz): for some point of the chunk
+            faces = surface.faces_of(idx)
+            faces = faces[(near[surface.faces[faces]] <= r - floor_m + surface.edge_m[faces, None]).all(axis=1)]
+            corner = dist[:, col[surface.faces[faces]]].min(axis=2)  # (k, F') the corner nearest the axis
         finally:
+            near[idx] = np.inf
             col[idx] = -1
+        h = surface.edge_m[faces][None]
+        bound = r - corner + h**2 / (6.0 * np.maximum(corner - h, 1e-3))
+        pi, fi = np.nonzero(bound >= np.maximum(best, floor_m)[:, None])
         if len(pi):
-            pts = surface.samples[faces[fi]] - c[pi][:, None]  # (P, K, 3)
+            f = faces[fi]
+            pts = surface.samples[f, : int(surface.counts[f].max())] - c[pi][:, None]  # (P, K, 3)
             along = np.einsum("pkc,pc->pk", pts, a[pi])
             radial2 = np.einsum("pkc,pkc->pk", pts, pts) - along**2
             deep = np.where(np.abs(along) <= half, r - np.sqrt(np.maximum(radial2, 0.0)), -np.inf).max(axis=1)
