@@ -181,6 +181,7 @@ class ProgramStore:
         data = encode_program(program, key, calibration, time.time())
         fd, tmp = tempfile.mkstemp(prefix=f".{key[:16]}.", suffix=".tmp", dir=self.folder)
         try:
+            os.fchmod(fd, 0o644)  # as a plain file (mkstemp makes it 0600)
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
                 f.flush()

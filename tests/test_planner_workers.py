@@ -29,9 +29,12 @@ from plant_bridge.program_store import ProgramStore
 from tests.conftest import PREFIX, free_port, get_json, raw_session, start_service, stop_service, wait_ready
 from tests.test_service import order
 from twin.cell import load_cell
+from twin.optimiser import program as program_module
+from twin.optimiser.program import source_digest
 
 CELL = load_cell()
 REPO = Path(__file__).resolve().parent.parent
+TWIN = Path(program_module.__file__).resolve().parent.parent
 
 
 def _ppid(pid: int) -> int | None:
@@ -235,6 +238,7 @@ end
 @pytest.mark.timeout(900)
 def test_a_restarted_cell_reuses_its_programs_and_answers_at_once(tmp_path: Path) -> None:
     time_scale = 300.0
+    sources = source_digest(TWIN)  # the code version programs are stored under
     port = free_port()
     first = Listener()
     svc = start_service(tmp_path, "--connect", first.endpoint, time_scale=time_scale, listen_port=port)
@@ -242,6 +246,9 @@ def test_a_restarted_cell_reuses_its_programs_and_answers_at_once(tmp_path: Path
     try:
         mes = raw_session(connect=[svc.endpoint])
         wait_ready(svc, mes, timeout=120)
+        # a new cell measures both rollers with the photocell first: a new radius is a new key for every program
+        # brushing with that roller (by design), so the orders go in once the radii are known
+        _wait(lambda: len(first.codes("brush-measured")) >= 2, 120, "the start-up photocell measurements")
         t_put = time.monotonic()
         for oid, size in ORDERS:
             o = order(oid, shoe={"model": "oxford", "size_eu": size, "upper": "leather", "colour": "black"},
@@ -269,12 +276,16 @@ def test_a_restarted_cell_reuses_its_programs_and_answers_at_once(tmp_path: Path
         wait_ready(svc, mes, timeout=120)
         answered = {r["order_id"]: r["state"] for r in get_json(mes, f"{PREFIX}/orders/**", timeout=2.0)}
         assert set(answered) == {o for o, _ in ORDERS}, answered
-        _wait(lambda: len(second.codes("program-reused")) >= 2 * len(ORDERS), 60, "every program reused")
+        _wait(lambda: len(second.codes("program-reused")) >= 2 * len(ORDERS) or second.codes("optimised"), 60,
+              "every program reused")
+        assert second.codes("optimised") == [], (sources, source_digest(TWIN))
         (t_restored, _), = second.codes("restored")
         t_reuse = max(t for t, _ in second.codes("program-reused")) - t_restored
+        print(f"16 programs: planned in {t_planning:.2f} s, reused after the restart in {t_reuse:.3f} s")
         assert t_reuse < 0.25 * t_planning, (t_reuse, t_planning)
         _wait(lambda: all(second.last_state(o) == "done" for o, _ in ORDERS), 400, "every order done")
-        assert second.codes("optimised") == []  # nothing optimised again
+        # nothing optimised again (in a shared checkout: unless someone changed the twin's sources meanwhile)
+        assert second.codes("optimised") == [], (sources, source_digest(TWIN))
         mes.close()
     finally:
         if svc.alive():
