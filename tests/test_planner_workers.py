@@ -293,3 +293,32 @@ def test_a_restarted_cell_reuses_its_programs_and_answers_at_once(tmp_path: Path
         first.close()
         if second is not None:
             second.close()
+
+
+@pytest.mark.slow
+def test_sigterm_while_orders_plan_stops_the_workers_without_waiting(tmp_path: Path) -> None:
+    listener = Listener()
+    svc = start_service(tmp_path, "--connect", listener.endpoint, time_scale=100.0)
+    try:
+        mes = raw_session(connect=[svc.endpoint])
+        wait_ready(svc, mes, timeout=120)
+        for i, size in enumerate((39, 41, 43, 45)):  # the full classic-gloss: eight programs, seconds each
+            o = order(f"TERM-{i}", plan="classic-gloss", plan_text=None,
+                      shoe={"model": "oxford", "size_eu": size, "upper": "leather", "colour": "black"})
+            mes.put(f"{PREFIX}/mes/orders/TERM-{i}", json.dumps(o).encode())
+        _wait(lambda: len(listener.codes("optimised")) >= 1, 120, "the first program")
+        workers = list(listener.workers)
+        assert workers and all(_running(p) for p in workers)
+        svc.proc.send_signal(signal.SIGTERM)
+        assert svc.proc.wait(timeout=60) == 0, svc.log()[-3000:]
+        made = len(listener.codes("optimised"))
+        mes.close()
+    finally:
+        if svc.alive():
+            svc.proc.kill()
+            svc.proc.wait()
+        listener.close()
+    assert all(not _running(p) for p in workers)  # terminated with the service
+    stored = ProgramStore(tmp_path / "state" / "programs").keys()
+    # the queued jobs were dropped (a job in progress may have stored its program just before the end)
+    assert made <= len(stored) < 8, (made, stored)
