@@ -26,11 +26,20 @@ class SimScada(SimDevice):
         self.floor = floor
         self.line_delay_s = line_delay_s
         self.line_running = True
-        self.shoes_in = 0
-        self.shoes_out = 0
-        self._requested: list[str] = []
+        # the line's queue is physical (the shoes ride on it): kept with the floor, so a restarted plant
+        # still brings every shoe the cell asked for (and its counters go on)
+        kept = floor.retained.get("scada", {})
+        self.shoes_in = int(kept.get("shoes_in", 0))
+        self.shoes_out = int(kept.get("shoes_out", 0))
+        placed = {floor.transfer, floor.gripper, *floor.finished, *floor.storages.values()}
+        self._requested: list[str] = [str(s) for s in kept.get("requested", []) if s not in placed]
         self._wake = asyncio.Event()
         floor.listeners.append(self._on_floor)
+
+    def _keep(self) -> None:
+        self.floor.retained["scada"] = {"requested": list(self._requested), "shoes_in": self.shoes_in,
+                                        "shoes_out": self.shoes_out}
+        self.floor.save()
 
     def close(self) -> None:
         if self._on_floor in self.floor.listeners:
@@ -47,11 +56,13 @@ class SimScada(SimDevice):
                 raise self.refuse(command, "shoe_id (a string) is required")
             if shoe_id not in self._requested and self.floor.transfer != shoe_id:
                 self._requested.append(shoe_id)
+                self._keep()
             self._wake.set()
             return {"shoe_id": shoe_id, "queued": len(self._requested)}
         if command == "shoe_done":
             shoe_id = args.get("shoe_id")
             self.shoes_out += 1
+            self._keep()
             self.publish("shoes_out", self.shoes_out)
             self.publish("last_finished", shoe_id)
             return {"shoe_id": shoe_id}
@@ -73,12 +84,16 @@ class SimScada(SimDevice):
                 self.publish("shoe_at_transfer", last_at_transfer)
                 self.publish("ready_to_receive", last_at_transfer is None)
             if self.line_running and self.floor.transfer is None and self._requested:
-                shoe_id = self._requested.pop(0)
+                shoe_id = self._requested[0]  # it stays in the queue until it is at the transfer
                 await self.clock.sleep(self.line_delay_s)
+                if self._requested and self._requested[0] == shoe_id:
+                    self._requested.pop(0)
                 self.floor.transfer = shoe_id
                 self.shoes_in += 1
+                self.floor.retained["scada"] = {"requested": list(self._requested), "shoes_in": self.shoes_in,
+                                                "shoes_out": self.shoes_out}
                 self.publish("shoes_in", self.shoes_in)
-                self.floor.changed("transfer")
+                self.floor.changed("transfer")  # saves the floor with the queue
                 continue
             self._wake.clear()
             try:
