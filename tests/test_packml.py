@@ -154,9 +154,12 @@ class _Client:
     def __init__(self, timeouts: int = 0) -> None:
         self.timeouts = timeouts
         self.calls = 0
+        self.ids: list[str | None] = []
 
-    async def call(self, device: str, command: str, args=None, timeout_s: float = 60.0, retries=None):  # noqa: ANN001, ANN201
+    async def call(self, device: str, command: str, args=None, timeout_s: float = 60.0, retries=None,  # noqa: ANN001, ANN201
+                   cmd_id: str | None = None):
         self.calls += 1
+        self.ids.append(cmd_id)
         if self.calls <= self.timeouts:
             raise DeviceTimeout(device, command, timeout_s)
         return {"ok": self.calls}
@@ -232,8 +235,9 @@ def test_a_command_that_times_out_holds_the_cell_and_is_asked_again() -> None:
         for dev in ("scada", "plc", "robot"):
             _link(op, dev, True)
         _settle(op)
-        assert await op.devices.call("plc", "suction", {"on": True}) == {"ok": 3}
+        assert await op.devices.call("plc", "suction", {"on": True}, cmd_id="S-1-R.0.4") == {"ok": 3}
         assert op.devices.inner.calls == 3  # asked again until it answered, never dropped
+        assert op.devices.inner.ids == ["S-1-R.0.4"] * 3  # ... under its own id: the device runs it once
         assert "no-answer:plc" not in op.hold_reasons
         assert op.machine.state.name == "Holding"  # ... and the cell goes on once it is Held and released
         assert _settle(op) == "Execute"
