@@ -1,10 +1,13 @@
 """Crash recovery: kill -9 the service, the simulated plant, or both, at random moments of a shift.
 
-The oracle is the simulated devices' own journal (`sim-journal.db`, table `physical`): what
-the PLC and the robot physically did to each shoe, counted by them, not by the controller.
-After every crash and restart each shoe must have had each cream dose once (the same ml as
-in a clean run), each path pass once (one completed pass a module, never a path pressed
-again from its start), one put on the line, and every order must be `done`.
+Four crashes in two shifts: the service alone (the plant lives on and is adopted), the plant
+alone (the service's supervisor starts it again), both together; the first of each shift in
+the middle of a cream pass. The oracle is the simulated devices' own journal (`sim-journal.db`,
+table `physical`): what the PLC and the robot physically did to each shoe, counted by them,
+not by the controller, against what the plan asks. After every crash and restart each shoe
+must have had its cream dose once, each path pass once (one completed pass a module, never a
+path pressed again from its start), one put into a storage and one on the line, and every
+order must be `done`.
 """
 
 from __future__ import annotations
@@ -177,24 +180,20 @@ def _per_shoe(rows: list[tuple]) -> tuple[Counter, dict[str, float], Counter]:
     return passes, cream, puts
 
 
-def test_kill_service_plant_or_both_at_random_moments(tmp_path: Path) -> None:
-    clean_states, clean_rows, clean_floor = _run(tmp_path / "clean", [], 0)
-    assert all(s == "done" for s in clean_states.values()), clean_states
+@pytest.mark.parametrize("seed,kills", [(1, ["service", "plant"]), (2, ["both", "service"])])
+def test_kill_service_plant_or_both_at_random_moments(tmp_path: Path, seed: int, kills: list[str]) -> None:
+    states, rows, floor = _run(tmp_path, kills, seed)
+    assert states == {o: "done" for o in ORDERS}, states
     shoes = sorted(f"{o}-{s}" for o in ORDERS for s in "RL")
-    assert sorted(clean_floor["finished"]) == shoes
-    clean_passes, clean_cream, clean_puts = _per_shoe(clean_rows)
-    # the clean run is an oracle only where the plan says so: one dose of 1.0 ml and one toe pass a tool
-    assert clean_cream == {s: 1.0 for s in shoes}, clean_cream
-    assert all(n == 1 for n in clean_passes.values()) and len(clean_passes) == 2 * len(shoes), clean_passes
-    for seed, kills in ((1, ["service"]), (2, ["plant"]), (3, ["both", "service"])):
-        states, rows, floor = _run(tmp_path / f"seed{seed}", kills, seed)
-        assert states == clean_states, (seed, states)
-        passes, cream, puts = _per_shoe(rows)
-        # from the devices' own journal: every dose once, every pass once, one put on the line a shoe
-        assert cream == clean_cream, (seed, cream)
-        assert passes == clean_passes, (seed, passes)
-        assert Counter(s for (s, place) in puts.elements() if place == "transfer") == Counter(shoes), (seed, puts)
-        assert all(n == 1 for n in puts.values()), (seed, puts)
-        assert sorted(floor["finished"]) == shoes, seed
-        assert all(v is None for v in floor["storages"].values()), floor
-        assert floor["gripper"] is None
+    passes, cream, puts = _per_shoe(rows)
+    # the plan is the oracle (tests.test_service.TOE_PLAN): 1.0 ml of cream a shoe, one toe pass with the
+    # sponge and one with the hard brush (a module each), one put into a storage and one on the line
+    assert cream == {s: 1.0 for s in shoes}, cream
+    assert all(n == 1 for n in passes.values()), passes
+    assert Counter(shoe for shoe, _ in passes) == Counter({s: 2 for s in shoes}), passes
+    assert all(n == 1 for n in puts.values()), puts
+    assert Counter(shoe for shoe, place in puts if place == "transfer") == Counter(shoes), puts
+    assert Counter(shoe for shoe, place in puts if place.startswith("storage:")) == Counter(shoes), puts
+    assert sorted(floor["finished"]) == shoes
+    assert all(v is None for v in floor["storages"].values()), floor
+    assert floor["gripper"] is None
