@@ -50,6 +50,7 @@ class CellCalibration:
         self.cell = apply(base, self.history)
         self.listeners: list[Callable[[Cell], None]] = []
         self._mtime = self._stamp()
+        self._wear_models: dict[str, tuple[tuple, WearModel | None]] = {}
         self._queryable: zenoh.Queryable | None = None
         self._alarmed: set[str] = set()
 
@@ -94,10 +95,16 @@ class CellCalibration:
 
     # ------------------------------------------------------------------ brush wear
     def wear_model(self, tool: str) -> WearModel | None:
+        """The tool's wear fit to its measurements; made again only when the history or the tool changed
+        (the controller asks before every visit: a fit each time held the event loop for milliseconds)."""
+        key = (self._mtime, self.cell.tool(tool))
+        cached = self._wear_models.get(tool)
+        if cached is not None and cached[0] == key:
+            return cached[1]
         samples = wear_samples(self.history, tool)
-        if not samples:
-            return None
-        return WearModel.fit(self.cell.tool(tool), samples)
+        model = WearModel.fit(self.cell.tool(tool), samples) if samples else None
+        self._wear_models[tool] = (key, model)
+        return model
 
     def probe_due(self, tool: str, work_kj: float) -> bool:
         """A photocell measurement is due: none yet, or the predicted wear reaches the force tolerance."""

@@ -1,14 +1,17 @@
 """The mirror: every `P/io/**` signal into the twin's state and world; `P/twin/state` out.
 
-Signals are applied on the transport's thread as they arrive (the fast path); a publisher
-thread puts the twin state whenever it changed, coalescing bursts, and at least at 1 Hz.
-`P/twin/state` is also a queryable that answers with the current snapshot.
+Signals are applied to the twin's state on the transport's thread as they arrive (the fast
+path); what they do to the PyBullet world (joints, a shoe gripped or put down, a shoe's mesh
+loaded) is handed to the world's own thread, so a mesh being built never delays the next
+signal; a publisher thread puts the twin state whenever it changed, coalescing bursts, and at
+least at 1 Hz. `P/twin/state` is also a queryable that answers with the current snapshot.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import queue
 import reprlib
 import threading
 import time
@@ -100,6 +103,12 @@ class Mirror:
         self._dirty = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish_loop, name="twin-state-publisher", daemon=True)
+        self._effects: queue.SimpleQueue[list[tuple[str, Any]] | None] = queue.SimpleQueue()
+        self._world_thread = threading.Thread(target=self._world_loop, name="twin-world", daemon=True)
+        self.world_idle = threading.Event()  # set whenever the world has caught up with every signal
+        self.world_idle.set()
+        self._pending = 0
+        self._pending_lock = threading.Lock()
         self._sub: zenoh.Subscriber | None = None
         self._queryable: zenoh.Queryable | None = None
         self._pub: zenoh.Publisher | None = None
@@ -118,12 +127,16 @@ class Mirror:
         self._sub = session.declare_subscriber(self.keys.io_all, self._on_sample)
         self._queryable = session.declare_queryable(self.keys.twin_state, self._on_query)
         self._thread.start()
+        if self.world is not None:
+            self._world_thread.start()
 
     def stop(self) -> None:
         self._stop.set()
         self._dirty.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        self._effects.put(None)
+        for t in (self._thread, self._world_thread):
+            if t.is_alive():
+                t.join(timeout=2.0)
         undeclare(self._sub, self._queryable, self._pub)
 
     # ------------------------------------------------------------------ signals in
@@ -154,11 +167,35 @@ class Mirror:
         effects = self.state.apply_io(device, signal, value, ts)
         self.signals_applied += 1
         if effects and self.world is not None:
-            try:
-                self._apply_effects(effects)
-            except Exception as e:  # noqa: BLE001 - a bad signal must not stop the mirror
-                log.warning("twin world refused %s/%s: %s", device, signal, e)
+            with self._pending_lock:
+                self._pending += 1
+                self.world_idle.clear()
+            self._effects.put(effects)
         self._dirty.set()
+
+    def _world_loop(self) -> None:
+        """The world follows the signals in order; of a run of joint samples only the newest is drawn."""
+        while True:
+            batch = [self._effects.get()]
+            while True:
+                try:
+                    batch.append(self._effects.get_nowait())
+                except queue.Empty:
+                    break
+            if any(b is None for b in batch):
+                return
+            flat = [e for effects in batch if effects is not None for e in effects]
+            last_joints = max((i for i, (kind, _) in enumerate(flat) if kind == "joints"), default=-1)
+            flat = [e for i, e in enumerate(flat) if e[0] != "joints" or i == last_joints
+                    or any(k != "joints" for k, _ in flat[i + 1:])]
+            try:
+                self._apply_effects(flat)
+            except Exception as e:  # noqa: BLE001 - a bad signal must not stop the mirror
+                log.warning("twin world refused %s: %s", [k for k, _ in flat], e)
+            with self._pending_lock:
+                self._pending -= len(batch)
+                if self._pending == 0:
+                    self.world_idle.set()
 
     def _apply_effects(self, effects: list[tuple[str, Any]]) -> None:
         world = self.world

@@ -75,6 +75,7 @@ def test_robot_joints_move_the_world_and_bad_signals_are_refused(mirror) -> None
     while time.time() < deadline and (m.state.joints != q or not events):
         time.sleep(0.02)
     assert m.state.joints == pytest.approx(q)
+    assert m.world_idle.wait(5.0)  # the world follows on its own thread
     assert m.world.joints() == pytest.approx(q, abs=1e-9)
     assert any("garbage" in e["message"] and e["severity"] == "warning" for e in events)
     assert m.signals_refused == 1

@@ -184,7 +184,11 @@ def main() -> int:
     p.add_argument("--orphan-grace", type=float, default=0.0, metavar="S",
                    help="outlive a dead cell service while the robot line has a peer (stop after S s alone)")
     p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="run at this niceness (up --sim: the plant stands for other machines; the service comes first)")
     args = p.parse_args()
+    if args.nice:
+        os.nice(args.nice)
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return asyncio.run(serve(args))

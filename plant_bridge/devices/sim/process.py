@@ -42,6 +42,9 @@ log = logging.getLogger(__name__)
 PLANT_DESCRIPTION = "sim-plant.json"
 ORPHAN_GRACE_S = 20.0  # a plant whose service died waits this long (wall) for a new one
 READY_TIMEOUT_S = 120.0  # the first start builds the FMUs
+# The real plant is other machines; on one machine the simulated plant must not take the service's CPU
+# when both want it (the simulation follows the clock, so a late step is coarser, not wrong).
+PLANT_NICE = 5
 
 
 class PlantProcessError(BridgeError):
@@ -177,7 +180,7 @@ class SimPlantProcess:
                "--config", str(self.cell.config_dir), "--time-scale", repr(self.clock.time_scale),
                "--state", str(state), "--ports", f"{p.plc},{p.scada},{p.robot_line},{p.robot_ftp}",
                "--clock", ":".join(repr(x) for x in self.clock.reference()),
-               "--orphan-grace", repr(ORPHAN_GRACE_S),
+               "--orphan-grace", repr(ORPHAN_GRACE_S), "--nice", str(PLANT_NICE),
                "--log-level", logging.getLevelName(logging.getLogger().getEffectiveLevel())]
         return cmd
 
