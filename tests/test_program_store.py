@@ -14,19 +14,13 @@ import pytest
 from plant_bridge.messages import decode_order
 from plant_bridge.planner import Planner, PlanningError
 from plant_bridge.program_store import ProgramStore
+from tests.test_service import TOE_PLAN
 from twin.cell import load_cell
 from twin.geometry import Pose
 from twin.optimiser import PathResult
 from twin.optimiser import program as program_module
 from twin.optimiser.program import calibration_digest, program_cache_key, source_digest
 
-TOE_PLAN = """plan toe-only
-  upper leather
-  cream   sponge  amount=1.0ml  paths=toe
-  dry     2min
-  brush   hard    speed=500rpm  wax=filling  force=20N  paths=toe
-end
-"""
 TWIN = Path(program_module.__file__).resolve().parent.parent
 
 CELL = load_cell()

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.config_values import float_list
 from twin.defaults import shipped_dir
 from twin.errors import ConfigError, UnknownName
 from twin.geometry import Pose, frame_from_z, quat_to_matrix, transform
@@ -46,15 +47,7 @@ def default_config_dir() -> Path:
 
 
 def _vec(d: Mapping[str, Any], key: str, where: str, n: int = 3) -> tuple[float, ...]:
-    try:
-        v = tuple(float(x) for x in d[key])
-    except KeyError:
-        raise ConfigError(where, f"missing {key!r}") from None
-    except (TypeError, ValueError):
-        raise ConfigError(where, f"{key!r} must be a list of {n} numbers") from None
-    if len(v) != n:
-        raise ConfigError(where, f"{key!r} must have {n} numbers, has {len(v)}")
-    return v
+    return float_list(d, key, where, n)
 
 
 def _unit(v: tuple[float, ...], where: str, key: str) -> tuple[float, ...]:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from twin import opw
+from twin.config_values import float_list
 from twin.errors import ConfigError
 from twin.geometry import frame_from_z, rpy_to_matrix, transform
 
@@ -40,15 +41,7 @@ class Shape:
 
 
 def _floats(d: Mapping[str, Any], key: str, n: int, where: str) -> tuple[float, ...]:
-    try:
-        v = tuple(float(x) for x in d[key])
-    except KeyError:
-        raise ConfigError(where, f"missing {key!r}") from None
-    except (TypeError, ValueError):
-        raise ConfigError(where, f"{key!r} must be a list of {n} numbers") from None
-    if len(v) != n:
-        raise ConfigError(where, f"{key!r} must have {n} numbers, has {len(v)}")
-    return v
+    return float_list(d, key, where, n)
 
 
 def _shape(d: Mapping[str, Any], where: str) -> Shape:
