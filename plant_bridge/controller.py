@@ -147,12 +147,6 @@ class Controller:
         return [s.index for s in self.cell.storages
                 if s.index not in self.reserved and s.index not in self.out_of_service]
 
-    def _choose_storage(self, shoe: ShoeRun) -> int:
-        free = self.free_storages()
-        if not free:
-            raise DeviceError("cell", "put", "no free storage")
-        return free[0]
-
     # ------------------------------------------------------------------ loop
     async def run(self) -> None:
         if self.operation is None:
@@ -176,7 +170,12 @@ class Controller:
                 except TimeoutError:
                     pass
                 continue
-            await self._run_visit(pick.shoe, pick.storage)
+            if not await self._run_visit(pick.shoe, pick.storage):
+                self._wake.clear()  # no storage for it yet: wait until one frees (a wake) instead of asking again
+                try:
+                    await asyncio.wait_for(self._wake.wait(), timeout=self._next_ready_wall())
+                except TimeoutError:
+                    pass
 
     async def _maintenance(self) -> None:
         """Photocell probes that are due, while the gripper is empty (paper section 9)."""
@@ -218,11 +217,20 @@ class Controller:
         self.book.set_shoe(shoe.order_id, ShoeStatus(shoe_id=shoe.shoe_id, step=shoe.step, storage=shoe.storage,
                                                      side=shoe.side, location=shoe.location))
 
-    async def _run_visit(self, shoe: ShoeRun, storage: int | None = None) -> None:
-        """Run the shoe's next visit from its first undone action (all of it, or the rest after a restart)."""
+    async def _run_visit(self, shoe: ShoeRun, storage: int | None = None) -> bool:
+        """Run the shoe's next visit from its first undone action (all of it, or the rest after a restart).
+
+        A visit that ends in a storage starts only with one reserved for it: with none free it does not
+        start (False), and a shoe from the line stays on the line rather than be taken with nowhere to go."""
         visit = shoe.visits[shoe.next_visit]
         rec = self.book.get(shoe.order_id)
         resuming = shoe.state == "resume"
+        if visit.target == "storage" and shoe.target_storage is None:
+            free = self.free_storages()
+            if not free:
+                return False
+            shoe.target_storage = storage if storage in free else free[0]
+            self.reserved[shoe.target_storage] = shoe.shoe_id
         shoe.state = "active"
         try:
             if shoe.next_visit == 0 and shoe.action_index == 0:
@@ -230,10 +238,6 @@ class Controller:
                     rec.entered = True
                     self.book.set_state(shoe.order_id, "in_progress")
                 await self._bring_from_line(shoe)
-            if visit.target == "storage" and shoe.target_storage is None:
-                free = self.free_storages()
-                shoe.target_storage = storage if storage in free else self._choose_storage(shoe)
-                self.reserved[shoe.target_storage] = shoe.shoe_id
             self.persist(shoe)
             for i in range(shoe.action_index, len(visit.actions)):
                 action = visit.actions[i]
@@ -252,6 +256,7 @@ class Controller:
         except DeviceError as e:
             await self._fail(shoe, str(e))
         self.notify_twin()
+        return True
 
     def _visit_done(self, shoe: ShoeRun, visit: Visit) -> None:
         shoe.next_visit += 1
@@ -399,4 +404,8 @@ class Controller:
             pass  # it stays in its storage, reserved, until an operator takes it out
         elif shoe.storage is not None:
             self.reserved.pop(shoe.storage, None)
+        target = shoe.target_storage
+        if target is not None and self.reserved.get(target) == shoe.shoe_id and shoe.location != f"storage:{target}":
+            self.reserved.pop(target, None)  # reserved for a put that never happened
+            shoe.target_storage = None
         self.book.set_state(shoe.order_id, "failed", reason)

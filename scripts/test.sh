@@ -11,4 +11,4 @@ python3 -m venv .venv
 python -m pip install --quiet --upgrade pip
 python -m pip install --quiet -e '.[test]' -c requirements/constraints.txt
 ruff check .
-python -m pytest -q "$@"
+python -m pytest -q --durations=25 "$@"

@@ -166,14 +166,14 @@ def test_amend_and_cancel_before_the_shoes_enter(tmp_path: Path) -> None:
     try:
         mes = Mes(svc.endpoint)
         wait_ready(svc, mes.session)
-        # a first order keeps the robot busy so that the next ones wait on the line: all storages but the
-        # two its pair dries in go out of service, so no other shoe can enter until FIRST's are out again
-        mes.put("FIRST", order("FIRST"))
-        mes.wait_state("FIRST", {"in_progress"}, 30)
-        for i in range(3, 19):
+        # a first shoe keeps the next ones on the line: every storage but one is out of service, and the
+        # first shoe dries in that one, so no other shoe can enter (it would have nowhere to dry) until it is out
+        for i in range(2, 19):
             mes.session.put(f"{PREFIX}/cmd/cell/storage", json.dumps(
                 {"cmd_id": f"op-{i}", "args": {"storage": i, "in_service": False}}).encode())
         time.sleep(0.3)
+        mes.put("FIRST", order("FIRST", pair=False))
+        mes.wait_state("FIRST", {"in_progress"}, 30)
         mes.put("AMEND", order("AMEND"))
         mes.wait_state("AMEND", {"planned"}, 30)
         mes.put("AMEND", order("AMEND", shoe={"model": "oxford", "size_eu": 40, "upper": "leather"}))
