@@ -186,8 +186,8 @@ class Mirror:
                 return
             flat = [e for effects in batch if effects is not None for e in effects]
             last_joints = max((i for i, (kind, _) in enumerate(flat) if kind == "joints"), default=-1)
-            flat = [e for i, e in enumerate(flat) if e[0] != "joints" or i == last_joints
-                    or any(k != "joints" for k, _ in flat[i + 1:])]
+            last_other = max((i for i, (kind, _) in enumerate(flat) if kind != "joints"), default=-1)
+            flat = [e for i, e in enumerate(flat) if e[0] != "joints" or i == last_joints or i < last_other]
             try:
                 self._apply_effects(flat)
             except Exception as e:  # noqa: BLE001 - a bad signal must not stop the mirror

@@ -45,6 +45,7 @@ from plant_bridge.planning_pool import (
     StepDescription,
     WorkerDied,
     make_program,
+    make_program_modules,
 )
 from plant_bridge.plans import (
     PlanContext,
@@ -54,7 +55,7 @@ from plant_bridge.plans import (
     load_plan_text,
     plan_for_model,
 )
-from plant_bridge.program_store import ProgramStore, modules_only
+from plant_bridge.program_store import ProgramStore
 from plant_bridge.work import Action, ShoeRun, split_visits
 from twin.cell import Cell
 from twin.errors import TwinError
@@ -360,8 +361,7 @@ class Planner:
 
     def _make_here(self, job: ProgramJob) -> JobResult:
         robot, taught = self._robot()
-        result = make_program(job, robot, taught.q_home)
-        return result if result.program is None else dataclasses.replace(result, program=modules_only(result.program))
+        return make_program_modules(job, robot, taught.q_home)
 
 def _plan_reason(e: PlanError) -> str:
     diags = getattr(e, "diagnostics", None)

@@ -52,6 +52,7 @@ __all__ = [
     "WorkerDied",
     "PlanningPool",
     "make_program",
+    "make_program_modules",
     "worker_count",
     "GENERIC_SHOE_KEY",
 ]
@@ -190,13 +191,18 @@ def _init_worker(cell: Cell, parent_pid: int) -> None:
     from twin.optimiser import verify_in_twin  # noqa: F401 - PyBullet imported once, before the first job
 
 
-def _run_job(job: ProgramJob) -> JobResult:
-    """A job in a worker; what goes back is the program's modules (the store has its paths and report)."""
-    robot, q_home = _robot_for(job.cell)
+def make_program_modules(job: ProgramJob, robot: Any, q_home: Any) -> JobResult:
+    """The job's program made (and stored); what comes back is its modules (the store has paths and report)."""
     result = make_program(job, robot, q_home)
     if result.program is None:
         return result
     return dataclasses.replace(result, program=modules_only(result.program))
+
+
+def _run_job(job: ProgramJob) -> JobResult:
+    """A job in a worker."""
+    robot, q_home = _robot_for(job.cell)
+    return make_program_modules(job, robot, q_home)
 
 
 def _ready() -> int:

@@ -46,10 +46,6 @@ def default_config_dir() -> Path:
     return shipped_dir("config")
 
 
-def _vec(d: Mapping[str, Any], key: str, where: str, n: int = 3) -> tuple[float, ...]:
-    return float_list(d, key, where, n)
-
-
 def _unit(v: tuple[float, ...], where: str, key: str) -> tuple[float, ...]:
     a = np.asarray(v, dtype=float)
     n = float(np.linalg.norm(a))
@@ -59,8 +55,8 @@ def _unit(v: tuple[float, ...], where: str, key: str) -> tuple[float, ...]:
 
 
 def _pose(d: Mapping[str, Any], where: str) -> Pose:
-    pos = _vec(d, "position", where)
-    quat = _vec(d, "quaternion", where, 4) if "quaternion" in d else (1.0, 0.0, 0.0, 0.0)
+    pos = float_list(d, "position", where)
+    quat = float_list(d, "quaternion", where, 4) if "quaternion" in d else (1.0, 0.0, 0.0, 0.0)
     return Pose(pos, _unit(quat, where, "quaternion"))  # type: ignore[arg-type]
 
 
@@ -285,13 +281,13 @@ def _bodies(items: list[dict[str, Any]], where: str) -> tuple[Body, ...]:
     for i, b in enumerate(items):
         w = f"{where}.bodies[{i}]"
         if "box" in b:
-            kind, size = "box", _vec(b, "box", w)
+            kind, size = "box", float_list(b, "box", w)
         elif "cylinder" in b:
-            kind, size = "cylinder", _vec(b, "cylinder", w, 2)
+            kind, size = "cylinder", float_list(b, "cylinder", w, 2)
         else:
             raise ConfigError(w, "a body needs `box = [sx, sy, sz]` or `cylinder = [radius, length]`")
-        axis = _unit(_vec(b, "axis", w), w, "axis") if "axis" in b else (0.0, 0.0, 1.0)
-        out.append(Body(str(b.get("name", f"body{i}")), kind, size, _vec(b, "position", w), axis))  # type: ignore[arg-type]
+        axis = _unit(float_list(b, "axis", w), w, "axis") if "axis" in b else (0.0, 0.0, 1.0)
+        out.append(Body(str(b.get("name", f"body{i}")), kind, size, float_list(b, "position", w), axis))  # type: ignore[arg-type]
     return tuple(out)
 
 
@@ -320,7 +316,7 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         name=str(g.get("name", "shoe-gripper")),
         shoe_in_flange=_pose(g.get("shoe_in_flange", {"position": [0, 0, 0.14]}), f"{where} [gripper]"),
         radius=float(g.get("radius", 0.035)),
-        pointer_tip=_vec(g, "pointer_tip", f"{where} [gripper]") if "pointer_tip" in g else (0.0, 0.0, 0.2),  # type: ignore[arg-type]
+        pointer_tip=float_list(g, "pointer_tip", f"{where} [gripper]") if "pointer_tip" in g else (0.0, 0.0, 0.2),  # type: ignore[arg-type]
         photocell=dict(g.get("photocell", {})),
     )
 
@@ -351,8 +347,8 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
             name=name,
             kind=kind,
             machine=mach,
-            centre=_vec(t, "centre", w),  # type: ignore[arg-type]
-            axis=_unit(_vec(t, "axis", w), w, "axis"),  # type: ignore[arg-type]
+            centre=float_list(t, "centre", w),  # type: ignore[arg-type]
+            axis=_unit(float_list(t, "axis", w), w, "axis"),  # type: ignore[arg-type]
             params=dict(t),
         )
 
@@ -364,10 +360,10 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         mach = str(grp.get("machine", ""))
         if mach not in machines:
             raise ConfigError(w, f"machine {mach!r} is not one of {sorted(machines)}")
-        origin = np.asarray(_vec(grp, "origin", w))
-        pc = np.asarray(_vec(grp, "pitch_column", w))
-        pr = np.asarray(_vec(grp, "pitch_row", w))
-        quat = _unit(_vec(grp, "quaternion", w, 4), w, "quaternion") if "quaternion" in grp else (1, 0, 0, 0)
+        origin = np.asarray(float_list(grp, "origin", w))
+        pc = np.asarray(float_list(grp, "pitch_column", w))
+        pr = np.asarray(float_list(grp, "pitch_row", w))
+        quat = _unit(float_list(grp, "quaternion", w, 4), w, "quaternion") if "quaternion" in grp else (1, 0, 0, 0)
         cols, rows, first = int(grp.get("columns", 1)), int(grp.get("rows", 1)), int(grp.get("first", 1))
         for r in range(rows):
             for col in range(cols):

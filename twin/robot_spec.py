@@ -40,24 +40,22 @@ class Shape:
         return transform(R, self.position)
 
 
-def _floats(d: Mapping[str, Any], key: str, n: int, where: str) -> tuple[float, ...]:
-    return float_list(d, key, where, n)
 
 
 def _shape(d: Mapping[str, Any], where: str) -> Shape:
     if "box" in d:
-        kind, size = "box", _floats(d, "box", 3, where)
+        kind, size = "box", float_list(d, "box", n=3, where=where)
     elif "cylinder" in d:
-        kind, size = "cylinder", _floats(d, "cylinder", 2, where)
+        kind, size = "cylinder", float_list(d, "cylinder", n=2, where=where)
     else:
         raise ConfigError(where, "a shape needs `box = [sx, sy, sz]` or `cylinder = [radius, length]`")
     if min(size) <= 0:
         raise ConfigError(where, f"shape sizes must be positive, got {list(size)}")
-    axis = _floats(d, "axis", 3, where) if "axis" in d else (0.0, 0.0, 1.0)
+    axis = float_list(d, "axis", n=3, where=where) if "axis" in d else (0.0, 0.0, 1.0)
     if np.linalg.norm(axis) < 1e-9:
         raise ConfigError(where, "axis must not be the zero vector")
     axis = tuple(float(a) for a in np.asarray(axis) / np.linalg.norm(axis))
-    return Shape(str(d.get("name", kind)), kind, size, _floats(d, "position", 3, where), axis)  # type: ignore[arg-type]
+    return Shape(str(d.get("name", kind)), kind, size, float_list(d, "position", n=3, where=where), axis)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -98,12 +96,12 @@ class RobotSpec:
             if not isinstance(j, Mapping):
                 raise ConfigError(w, "a joint is a table: name, axis, origin, limits_deg, max_speed_deg_s")
             names.append(str(j.get("name", f"joint_{i + 1}")))
-            ax = np.asarray(_floats(j, "axis", 3, w))
+            ax = np.asarray(float_list(j, "axis", n=3, where=w))
             if np.linalg.norm(ax) < 1e-9:
                 raise ConfigError(w, "axis must not be the zero vector")
             axes.append(tuple(float(a) for a in ax / np.linalg.norm(ax)))
-            origins.append(_floats(j, "origin", 3, w))
-            lo, hi = _floats(j, "limits_deg", 2, w)
+            origins.append(float_list(j, "origin", n=3, where=w))
+            lo, hi = float_list(j, "limits_deg", n=2, where=w)
             if not lo < hi:
                 raise ConfigError(w, f"limits_deg must be [lower, upper] with lower < upper, got {[lo, hi]}")
             lower.append(np.radians(lo))
@@ -147,8 +145,8 @@ class RobotSpec:
             lower=tuple(float(x) for x in lower),
             upper=tuple(float(x) for x in upper),
             max_speed=tuple(float(x) for x in speed),
-            flange_position=_floats(fl, "position", 3, f"{where} [flange]"),  # type: ignore[arg-type]
-            flange_rpy=tuple(float(np.radians(a)) for a in _floats(fl, "rpy_deg", 3, f"{where} [flange]")),  # type: ignore[arg-type]
+            flange_position=float_list(fl, "position", n=3, where=f"{where} [flange]"),  # type: ignore[arg-type]
+            flange_rpy=tuple(float(np.radians(a)) for a in float_list(fl, "rpy_deg", n=3, where=f"{where} [flange]")),  # type: ignore[arg-type]
             opw=opw.OpwParams.from_dict(d.get("opw", {}), f"{where} [opw]"),
             shapes=shapes,
             accel_ramp_s=ramp,

@@ -51,7 +51,7 @@ class SimDevice(ABC):
     async def run_command(self, cmd_id: str, verb: str, args: dict[str, Any]) -> tuple[bool, Any]:
         """(ok, applied or reason) of one command, executed at most once for its id."""
         entry = self.journal.lookup(self.name, cmd_id)
-        if entry is not None and entry.state in ("done", "failed"):
+        if entry is not None and entry.state != "running":
             return entry.state == "done", entry.result
         resume = (entry.progress or {}) if entry is not None else None
         self.journal.begin(self.name, cmd_id, verb, args)

@@ -7,8 +7,8 @@ crash of the cell service *and* of the simulated plant:
 
 - `commands` (device, cmd_id): `running` from the moment a command starts, with the progress
   the device reports while it runs (the last path point reached), then `done` or `failed`
-  with the result line. A repeated id is answered from here, never run again; a `running`
-  entry left by a plant that died is resumed from its progress.
+  with the result line. A repeated id is answered from here (`finished`), never run again; a
+  `running` entry left by a plant that died is resumed from its progress.
 - `physical`: what the devices did to shoes, counted by the devices themselves (ml of cream
   dosed, a pass of a path completed, a shoe put on the line or into a storage). Tests read
   it as the oracle for "every dose once, every pass once".
@@ -90,6 +90,11 @@ class CommandJournal:
                             json.loads(result) if result is not None else None,
                             json.loads(progress) if progress is not None else None)
 
+    def finished(self, device: str, cmd_id: str) -> JournalEntry | None:
+        """The entry of a command carried out (done or failed), else None (unknown, or left running)."""
+        entry = self.lookup(device, cmd_id)
+        return entry if entry is not None and entry.state in ("done", "failed") else None
+
     def begin(self, device: str, cmd_id: str, verb: str, args: dict[str, Any]) -> None:
         """The command starts (or starts again after the plant died: the progress is kept)."""
         with self._lock:
@@ -108,13 +113,6 @@ class CommandJournal:
             self._db.execute("UPDATE commands SET state=?, result=?, finished=? WHERE device=? AND cmd_id=?",
                              ("done" if ok else "failed", json.dumps(result, default=str), time.time(), device,
                               cmd_id))
-
-    def running(self, device: str) -> list[JournalEntry]:
-        """Commands a dead plant left unfinished (resumed when their id comes again)."""
-        with self._lock:
-            ids = [r[0] for r in self._db.execute("SELECT cmd_id FROM commands WHERE device=? AND state='running'",
-                                                  (device,))]
-        return [e for e in (self.lookup(device, i) for i in ids) if e is not None]
 
     # ------------------------------------------------------------------ what was physically done
     def record(self, device: str, kind: str, shoe_id: str | None, cmd_id: str | None, detail: str | None = None,

@@ -175,13 +175,12 @@ class RobotLineServer:
         while True:
             cid, verb, args = await self._queue.get()
             ok, result = await self.device.run_command(cid, verb, args)
-            self._known.discard(cid)
-            self._send(_line(cid, ok, result))
+            self._finish(cid, _line(cid, ok, result))
 
     def _result_line(self, cid: str) -> str | None:
         """The DONE/FAIL line of a command the journal holds as finished, else None."""
-        entry = self.device.journal.lookup(self.device.name, cid)
-        if entry is None or entry.state not in ("done", "failed"):
+        entry = self.device.journal.finished(self.device.name, cid)
+        if entry is None:
             return None
         return _line(cid, entry.state == "done", entry.result)
 

@@ -76,7 +76,7 @@ class OpcUaDeviceServer:
         self._pending: dict[str, Any] = {}
         self._dirty = asyncio.Event()
         self._requests: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
-        self._running_seq: Any = None
+        self._running_seq: str | None = None
         self._queued: set[str] = set()
         self._acks_written = 0
         self._tasks: list[asyncio.Task[None]] = []
@@ -193,7 +193,7 @@ class OpcUaDeviceServer:
                                        "applied": {}})
                 continue
             self.requests_seen += 1
-            if req["seq"] == self._running_seq or str(req["seq"]) in self._queued:
+            if str(req["seq"]) == self._running_seq or str(req["seq"]) in self._queued:
                 continue  # already running or queued: its ack will come
             done = self._journaled_ack(req)
             if done is not None:
@@ -205,13 +205,9 @@ class OpcUaDeviceServer:
     async def _commands(self) -> None:
         while True:
             req = await self._requests.get()
-            seq = str(req["seq"])
+            seq = str(req["seq"])  # its journal was asked in _on_write; run_command asks it again
             self._queued.discard(seq)
-            done = self._journaled_ack(req)
-            if done is not None:
-                await self._write_ack(done)
-                continue
-            self._running_seq = req["seq"]
+            self._running_seq = seq
             await self._busy.write_value(True)
             command, args = req["command"], req.get("args") or {}
             ok, result = await self.device.run_command(seq, command, dict(args) if isinstance(args, dict) else {})
@@ -222,8 +218,8 @@ class OpcUaDeviceServer:
 
     def _journaled_ack(self, req: dict[str, Any]) -> dict[str, Any] | None:
         """The ack of a request the device's retentive journal holds as finished, else None."""
-        entry = self.device.journal.lookup(self.device.name, str(req["seq"]))
-        if entry is None or entry.state not in ("done", "failed"):
+        entry = self.device.journal.finished(self.device.name, str(req["seq"]))
+        if entry is None:
             return None
         return _ack(req["seq"], entry.verb, entry.state == "done", entry.result)
 

@@ -36,7 +36,8 @@ from plant_bridge.errors import BridgeError
 from plant_bridge.session import Bus
 from twin.cell import Cell
 
-__all__ = ["SimPlantProcess", "RunningPlant", "find_running_plant", "retire", "PLANT_DESCRIPTION"]
+__all__ = ["SimPlantProcess", "RunningPlant", "find_running_plant", "retire", "terminate", "pid_alive",
+           "PLANT_DESCRIPTION"]
 
 log = logging.getLogger(__name__)
 PLANT_DESCRIPTION = "sim-plant.json"
@@ -61,7 +62,8 @@ class RunningPlant:
     config_dir: Path
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """The process `pid` runs (a zombie does not)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -92,21 +94,26 @@ def find_running_plant(state_dir: Path) -> RunningPlant | None:
                              tuple(float(x) for x in d["clock"]), Path(d["config"]))  # type: ignore[arg-type]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if plant.pid == os.getpid() or not _alive(plant.pid) or not _is_plant(plant.pid):
+    if plant.pid == os.getpid() or not pid_alive(plant.pid) or not _is_plant(plant.pid):
         return None
     return plant
 
 
-def retire(plant: RunningPlant, timeout_s: float = 15.0) -> None:
-    """Stop a plant left running that this service will not adopt (SIGTERM, then SIGKILL)."""
+def terminate(pid: int, timeout_s: float = 15.0) -> None:
+    """SIGTERM, wait up to `timeout_s` for the process to go, then SIGKILL (blocking)."""
     with contextlib.suppress(ProcessLookupError):
-        os.kill(plant.pid, signal.SIGTERM)
+        os.kill(pid, signal.SIGTERM)
     deadline = time.monotonic() + timeout_s
-    while _alive(plant.pid) and time.monotonic() < deadline:
+    while pid_alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    if _alive(plant.pid):
+    if pid_alive(pid):
         with contextlib.suppress(ProcessLookupError):
-            os.kill(plant.pid, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
+
+
+def retire(plant: RunningPlant, timeout_s: float = 15.0) -> None:
+    """Stop a plant left running that this service will not adopt."""
+    terminate(plant.pid, timeout_s)
 
 
 class SimPlantProcess:
@@ -217,7 +224,7 @@ class SimPlantProcess:
     async def _wait_exit(self) -> int | None:
         if self.proc is not None:
             return await self.proc.wait()
-        while self.pid is not None and _alive(self.pid):  # adopted: not our child, so poll
+        while self.pid is not None and pid_alive(self.pid):  # adopted: not our child, so poll
             await asyncio.sleep(0.2)
         return None
 
@@ -257,15 +264,8 @@ class SimPlantProcess:
                 log.warning("simulated plant: no clean stop in 15 s; killing it")
                 proc.kill()
                 await proc.wait()
-        elif proc is None and self.pid is not None and _alive(self.pid):  # adopted
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.pid, signal.SIGTERM)
-            deadline = time.monotonic() + 15.0
-            while _alive(self.pid) and time.monotonic() < deadline:
-                await asyncio.sleep(0.1)
-            if _alive(self.pid):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(self.pid, signal.SIGKILL)
+        elif proc is None and self.pid is not None and pid_alive(self.pid):  # adopted: not our child
+            await asyncio.to_thread(terminate, self.pid, 15.0)
         if self._tmp is not None:
             import shutil
 

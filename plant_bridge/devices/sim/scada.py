@@ -36,9 +36,12 @@ class SimScada(SimDevice):
         self._wake = asyncio.Event()
         floor.listeners.append(self._on_floor)
 
-    def _keep(self) -> None:
+    def _retain(self) -> None:
         self.floor.retained["scada"] = {"requested": list(self._requested), "shoes_in": self.shoes_in,
                                         "shoes_out": self.shoes_out}
+
+    def _keep(self) -> None:
+        self._retain()
         self.floor.save()
 
     def close(self) -> None:
@@ -90,8 +93,7 @@ class SimScada(SimDevice):
                     self._requested.pop(0)
                 self.floor.transfer = shoe_id
                 self.shoes_in += 1
-                self.floor.retained["scada"] = {"requested": list(self._requested), "shoes_in": self.shoes_in,
-                                                "shoes_out": self.shoes_out}
+                self._retain()
                 self.publish("shoes_in", self.shoes_in)
                 self.floor.changed("transfer")  # saves the floor with the queue
                 continue
