@@ -176,10 +176,11 @@ class SimPlantProcess:
     # ------------------------------------------------------------------ the process
     def _command(self) -> list[str]:
         state = self.state_dir
-        if state is None:
-            import tempfile
+        if state is None:  # no state folder: one temporary one for the service's life, kept across restarts
+            if self._tmp is None:
+                import tempfile
 
-            self._tmp = Path(tempfile.mkdtemp(prefix="sim-plant-"))
+                self._tmp = Path(tempfile.mkdtemp(prefix="sim-plant-"))
             state = self._tmp / "state"
         out = state / "sim-plant-config"
         p = self.ports
