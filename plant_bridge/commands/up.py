@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import faulthandler
 import logging
 import signal
 from pathlib import Path
@@ -16,6 +17,8 @@ if TYPE_CHECKING:
     from plant_bridge.service import ServiceOptions
 
 __all__ = ["register"]
+
+SHUTDOWN_DUMP_S = 15.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -73,11 +76,17 @@ async def _serve(opts: ServiceOptions) -> int:
     # samples handed over with call_soon_threadsafe can fill, and then the signal is lost. A plain
     # handler runs in the main thread whatever the pipe holds; call_soon_threadsafe queues the stop
     # even when its wake-up byte cannot be written.
+    def on_signal(*_: object) -> None:
+        # a shutdown that does not finish in 15 s leaves every thread's stack in the log (then goes on waiting)
+        faulthandler.dump_traceback_later(SHUTDOWN_DUMP_S, exit=False)
+        loop.call_soon_threadsafe(service.stop)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: loop.call_soon_threadsafe(service.stop))
+        signal.signal(sig, on_signal)
     try:
         await service.run()
     finally:
+        faulthandler.cancel_dump_traceback_later()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_DFL)
     return 0
