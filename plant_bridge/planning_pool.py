@@ -123,7 +123,7 @@ class WorkerDied(BridgeError):
 
 def make_program(job: ProgramJob, robot: Any, q_home: np.ndarray) -> JobResult:
     """The heavy part: projection, optimisation, the twin's replay, the store (runs in a worker)."""
-    from twin.optimiser import verify_in_twin  # PyBullet: only where programs are verified
+    from twin.optimiser.verify import twin_depths_into_report, verify_in_twin  # PyBullet: only here
     from twin.shoes import shoe_mesh
     from twin.templates import project_all
 
@@ -136,7 +136,8 @@ def make_program(job: ProgramJob, robot: Any, q_home: np.ndarray) -> JobResult:
 
     try:
         mesh = shoe_mesh(cell, job.model, job.size_eu, job.side, job.mesh_path)
-        if job.check is not None and not verify_in_twin(cell, robot, job.check, mesh):
+        if job.check is not None and (checked := verify_in_twin(cell, robot, job.check, mesh)).ok:
+            twin_depths_into_report(job.check.report, checked)
             if store is not None:
                 store.put(job.key, job.check, job.calibration)
             return done(job.check, checked_only=True)
@@ -150,9 +151,10 @@ def make_program(job: ProgramJob, robot: Any, q_home: np.ndarray) -> JobResult:
         return done(None, str(e))
     if not program.feasible:
         return done(None, "cannot be finished: " + "; ".join(program.reasons))
-    problems = verify_in_twin(cell, robot, program, mesh)
-    if problems:
-        return done(None, "the twin found contacts other than the intended ones: " + "; ".join(problems[:3]))
+    verification = verify_in_twin(cell, robot, program, mesh)
+    twin_depths_into_report(program.report, verification)
+    if not verification.ok:
+        return done(None, "the twin's replay of the paths found: " + "; ".join(verification.problems[:3]))
     if store is not None:
         store.put(job.key, program, job.calibration)
     return done(program)

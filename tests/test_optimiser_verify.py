@@ -41,7 +41,7 @@ def program(cell: Cell, robot: Robot, mesh: trimesh.Trimesh) -> ShoeProgram:
 def test_optimised_paths_touch_only_where_intended(cell: Cell, robot: Robot, program: ShoeProgram,
                                                    mesh: trimesh.Trimesh) -> None:
     assert program.feasible, program.reasons
-    assert verify_in_twin(cell, robot, program, mesh) == []
+    assert verify_in_twin(cell, robot, program, mesh).problems == []
 
 
 def test_a_path_moved_into_the_machine_is_caught(cell: Cell, robot: Robot, program: ShoeProgram,
@@ -51,7 +51,7 @@ def test_a_path_moved_into_the_machine_is_caught(cell: Cell, robot: Robot, progr
     # the same joints with joint 1 turned 12 degrees: the shoe swings into the roller and the shaft
     shifted = dataclasses.replace(r, q=r.q + np.radians([-12.0, 0, 0, 0, 0, 0]))
     bad = dataclasses.replace(program, paths={key: shifted})
-    problems = verify_in_twin(cell, robot, bad, mesh)
+    problems = verify_in_twin(cell, robot, bad, mesh).problems
     assert problems and all(p.startswith("step 1 brush toe on hard-brush, point ") for p in problems)
     assert any("the shoe touches machine:brushing-machine" in p for p in problems)
     assert len(problems) == len({p.split(": ", 1)[1].split(" (")[0] for p in problems})  # one line a pair

@@ -23,17 +23,30 @@ neighbouring path points at once.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from twin.optimiser.tasks import ToolContact
-
-__all__ = ["DEPTH_SLACK_M", "SAMPLE_SPACING_M", "ShoeSurface", "felt_depths"]
+__all__ = ["DEPTH_SLACK_M", "SAMPLE_SPACING_M", "Felt", "ShoeSurface", "felt_depths"]
 
 DEPTH_SLACK_M = 0.001  # CONTRACT.md section 6: the shoe lies within 1 mm of the pressing depth in the tool
 SAMPLE_SPACING_M = 0.0025  # [m] at most this between neighbouring samples of a triangle
 _CHUNK = 24  # path points whose samples are selected together
+
+
+class Felt(Protocol):
+    """A felt roller's unpressed cylinder in the base [m] (`twin.optimiser.tasks.ToolContact`,
+    `twin.contact_depth.ToolSurface`)."""
+
+    @property
+    def centre(self) -> np.ndarray: ...
+    @property
+    def axis(self) -> np.ndarray: ...
+    @property
+    def radius_m(self) -> float: ...
+    @property
+    def width_m(self) -> float: ...
 
 
 def _grid(level: int) -> np.ndarray:
@@ -87,7 +100,7 @@ def _to_segment(v: np.ndarray, axis: np.ndarray, half: float) -> tuple[np.ndarra
     return np.sqrt(radial2 + out**2), out == 0.0
 
 
-def felt_depths(surface: ShoeSurface, tool: ToolContact, T_base_shoe: np.ndarray, floor_m: float = 0.0) -> np.ndarray:
+def felt_depths(surface: ShoeSurface, tool: Felt, T_base_shoe: np.ndarray, floor_m: float = 0.0) -> np.ndarray:
     """(N,) [m] how deep the shoe's samples lie in the roller's unpressed felt at each shoe pose (N, 4, 4).
 
     Exact (to the samples) where the depth is at least `floor_m`; below it the value is under

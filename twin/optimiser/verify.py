@@ -1,26 +1,34 @@
-"""Verification in the twin (paper step e): replay the joint paths in PyBullet, look for contacts.
+"""Verification in the twin (paper step e): replay the executed joints, judge what happened.
 
-The optimiser's collision model is conservative (convex hull of the shoe, primitives);
-this replays every feasible path of a `ShoeProgram` in the cell's PyBullet world
-(`twin.world.TwinWorld`, its own DIRECT client) with the real shoe mesh carried by the
-gripper, and reports every contact other than the intended one:
+The optimiser's collision model is conservative (convex hull of the shoe, primitives) and
+its contact is the template's point; this replays every feasible path of a `ShoeProgram`
+from its joints, with the real shoe mesh carried by the gripper, and judges two things:
 
-- the shoe may touch the tool that works it near the target: within the contact patch
-  (a roller: half its width, or the chord the pressing depth cuts into a surface of
-  15 cm radius; a sponge: its face's radius; plus 15 mm); anywhere else is a problem, but
-  for a soft sponge, which conforms to the shoe up to its `conform_mm` (10 mm by default);
-- the robot and the gripper may meet the working tool only within the pressing depth
-  (the felt gives way there); any other contact of the robot, the gripper or the shoe
-  with the machines, the tools or the storages, or of the robot with the shoe, is a
-  problem.
+- **the intended contact**, exactly: at every point of a path on a roller or the sponge,
+  how deep the shoe's mesh lies in the tool's real surface (the felt's unpressed cylinder,
+  the sponge's face disc; `twin.contact_depth`) must be within `DEPTH_TOLERANCE_MM` of the
+  planned pressing depth (`PathResult.depth_m`; CONTRACT.md section 6). A path that does not
+  reach the tool, or lies deeper anywhere on the shoe, fails. The spray gun has no depth.
+- **nothing else is touched**, in the cell's PyBullet world (`twin.world.TwinWorld`, its own
+  DIRECT client): neither the shoe, the robot nor the gripper may touch any machine body
+  (housings, shafts, the sponge arm, booth walls), any other tool or any storage, nor the
+  robot the shoe. The working roller or sponge is left out of the shoe's check only (its
+  contact is the one judged by depth above); the robot and the gripper may not touch it at all.
+
+No allowance beyond that: no soft face that conforms, no patch around the target.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import trimesh
 
 from twin.cell import Cell
+from twin.contact_depth import ContactGauge
 from twin.geometry import frame_from_z, matrix_to_quat, transform
 from twin.quiet import c_output_silenced
 from twin.robot import Robot
@@ -29,12 +37,37 @@ from twin.world import TwinWorld
 with c_output_silenced():  # PyBullet prints its build time on import
     import pybullet
 
-__all__ = ["verify_in_twin", "PATCH_CURVATURE_M", "PATCH_SLACK_M"]
+__all__ = ["DEPTH_TOLERANCE_MM", "Verification", "verify_in_twin", "twin_depths_into_report"]
 
-PATCH_CURVATURE_M = 0.15  # a shoe's surface is taken no flatter than this radius for the contact patch
-PATCH_SLACK_M = 0.015
+DEPTH_TOLERANCE_MM = 1.0  # CONTRACT.md section 6: the measured depth within 1 mm of `depth_mm`
 _TOUCH = 0.0  # [m] PyBullet distance at or below which two bodies touch
-_DEPTH_SLACK = 0.001
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """What the twin found: one line a problem (empty: verified) and the measured depths.
+
+    `depths_mm[(step_index, path)]` is (N,) [mm], how deep the shoe lay in the working tool
+    at each point (NaN where the point has no joints), or None for the spray gun; only the
+    feasible paths are replayed. Iterating, `len` and indexing go over `problems`, as the
+    list this used to be (so `if verification:` means "problems were found").
+    """
+
+    problems: list[str] = field(default_factory=list)
+    depths_mm: dict[tuple[int, str], np.ndarray | None] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.problems)
+
+    def __len__(self) -> int:
+        return len(self.problems)
+
+    def __getitem__(self, i: Any) -> Any:
+        return self.problems[i]
 
 
 def _xyzw(R: np.ndarray) -> list[float]:
@@ -42,27 +75,22 @@ def _xyzw(R: np.ndarray) -> list[float]:
     return [float(x), float(y), float(z), float(w)]
 
 
-def _patch_radius(cell: Cell, tool: str, depth: float) -> float:
-    t = cell.tool(tool)
-    if t.kind == "sponge":
-        return t.radius_mm / 1000.0 + PATCH_SLACK_M
-    chord = float(np.sqrt(max(2.0 * PATCH_CURVATURE_M * depth, 0.0)))
-    half_width = float(t.params.get("width_mm", 0.0)) / 2000.0 if t.kind == "roller" else 0.0
-    return max(half_width, chord) + PATCH_SLACK_M
+def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trimesh) -> Verification:
+    """Replay every feasible path of `program` (a `ShoeProgram`): its problems and measured depths.
 
-
-def _soft_m(cell: Cell, tool: str) -> float:
-    """How far a soft tool (the sponge) may be pressed in anywhere on its face [m] (`conform_mm`)."""
-    t = cell.tool(tool)
-    return float(t.params.get("conform_mm", 10.0 if t.kind == "sponge" else 0.0)) / 1000.0
-
-
-def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trimesh) -> list[str]:
-    """Problems found replaying every feasible path of `program` (a `ShoeProgram`); empty if none.
-
-    One line per path and pair of bodies (at the first point where they touch).
+    One line per path for the contact depth (the worst point, how many points are off), and
+    one per path and pair of bodies that touch (at the first point where they do).
     """
     problems: list[str] = []
+    depths: dict[tuple[int, str], np.ndarray | None] = {}
+    gauge = ContactGauge(cell, robot, np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    paths = [(k, r) for k, r in program.paths.items() if r.feasible]  # type: ignore[attr-defined]
+    for key, r in paths:
+        where = f"step {r.step_index + 1} {r.step} {r.path} on {r.tool}"
+        d = gauge.depths_mm(r.tool, r.q)
+        depths[key] = d
+        if d is not None:
+            problems.extend(_depth_problems(where, d, r.depth_m * 1000.0, r.tool))
     with TwinWorld(cell, robot.urdf()) as world:
         c = world.client
         shoe = world.add_shoe("verify", np.asarray(mesh.vertices), np.asarray(mesh.faces))
@@ -77,58 +105,74 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
             statics.update({i: f"machine:{m}" for i in ids})
         statics.update({i: f"tool:{t}" for t, i in world.tool_ids.items()})
         statics.update({i: f"storage:{s}" for s, i in world.storage_ids.items()})
-        for r in program.paths.values():  # type: ignore[attr-defined]
-            if not r.feasible:
-                continue
-            working = world.tool_ids.get(r.tool)
-            radius = _patch_radius(cell, r.tool, r.depth_m)
+        for key, r in paths:
+            # the shoe's contact with the roller or sponge it works on is judged by its depth, above
+            judged = world.tool_ids.get(r.tool) if depths[key] is not None else None
             seen: set[str] = set()
             where = f"step {r.step_index + 1} {r.step} {r.path} on {r.tool}"
             for i, q in enumerate(r.q):
+                if not np.all(np.isfinite(q)):
+                    if "joints" not in seen:
+                        seen.add("joints")
+                        problems.append(f"{where}, point {i + 1} of {len(r.q)}: no joints")
+                    continue
                 world.set_joints(q)
                 T_g = world.flange_pose() @ T_fg
                 c.resetBasePositionAndOrientation(gripper, T_g[:3, 3].tolist(), _xyzw(T_g[:3, :3]))
-                T_bs = world.flange_pose() @ T_fs
-                target = T_bs[:3, :3] @ r.targets[i] + T_bs[:3, 3]
-                found = _contacts(c, world.robot_id, shoe, gripper, statics, working, target, radius, r.depth_m,
-                                  _soft_m(cell, r.tool))
-                for pair, what in found:
+                for pair, what in _contacts(c, world.robot_id, shoe, gripper, statics, judged):
                     if pair not in seen:
                         seen.add(pair)
                         problems.append(f"{where}, point {i + 1} of {len(r.q)}: {what}")
-    return problems
+    return Verification(problems, depths)
+
+
+def _depth_problems(where: str, depth_mm: np.ndarray, planned_mm: float, tool: str) -> list[str]:
+    """One line if any point's depth is off the plan by more than the tolerance (or unknown)."""
+    off = np.abs(depth_mm - planned_mm)
+    bad = ~(off <= DEPTH_TOLERANCE_MM)  # NaN (no joints) is bad too; that point is named by the replay
+    if not bad.any():
+        return []
+    n = len(depth_mm)
+    i = int(np.nanargmax(np.where(bad, off, -1.0))) if np.isfinite(off[bad]).any() else int(np.argmax(bad))
+    deepest, shallowest = int(np.nanargmax(depth_mm)), int(np.nanargmin(depth_mm))
+    return [f"{where}, point {i + 1} of {n}: the shoe lies {depth_mm[i]:.2f} mm deep in {tool}, planned "
+            f"{planned_mm:.2f} ± {DEPTH_TOLERANCE_MM:g} mm ({int(bad.sum())} of {n} points off; deepest "
+            f"{depth_mm[deepest]:.2f} mm at point {deepest + 1}, shallowest {depth_mm[shallowest]:.2f} mm at point "
+            f"{shallowest + 1})"]
 
 
 def _contacts(
-    c: object,
-    robot: int,
-    shoe: int,
-    gripper: int,
-    statics: dict[int, str],
-    working: int | None,
-    target: np.ndarray,
-    radius: float,
-    depth: float,
-    soft_m: float = 0.0,
+    c: Any, robot: int, shoe: int, gripper: int, statics: dict[int, str], judged: int | None
 ) -> list[tuple[str, str]]:
-    """(pair, what) of every unintended contact at the current pose."""
+    """(pair, what) of every contact at the current pose but the judged one (the shoe on its working tool)."""
     out = []
     for body, name in statics.items():
-        for cp in c.getClosestPoints(shoe, body, _TOUCH):  # type: ignore[attr-defined]
-            if body == working and np.linalg.norm(np.asarray(cp[5]) - target) <= radius:
-                continue  # the intended contact
-            if body == working and soft_m > 0.0 and -cp[8] <= soft_m:
-                continue  # a soft sponge gives way where the shoe meets its face: it conforms
-            out.append((f"shoe/{name}", f"the shoe touches {name} ({-cp[8] * 1000:.1f} mm deep)"))
-            break
+        if body != judged:
+            for cp in c.getClosestPoints(shoe, body, _TOUCH):
+                out.append((f"shoe/{name}", f"the shoe touches {name} ({-cp[8] * 1000:.1f} mm deep)"))
+                break
         for mover, label in ((robot, "the robot"), (gripper, "the gripper")):
-            for cp in c.getClosestPoints(mover, body, _TOUCH):  # type: ignore[attr-defined]
-                if body == working and -cp[8] <= depth + _DEPTH_SLACK:
-                    continue  # the felt gives way by the pressing depth
+            for cp in c.getClosestPoints(mover, body, _TOUCH):
                 link = f" (link {cp[3]})" if mover == robot else ""
                 out.append((f"{label}{link}/{name}", f"{label}{link} touches {name} ({-cp[8] * 1000:.1f} mm deep)"))
                 break
-    for cp in c.getClosestPoints(robot, shoe, _TOUCH):  # type: ignore[attr-defined]
+    for cp in c.getClosestPoints(robot, shoe, _TOUCH):
         out.append((f"robot {cp[3]}/shoe", f"the robot (link {cp[3]}) touches the shoe ({-cp[8] * 1000:.1f} mm deep)"))
         break
     return out
+
+
+def twin_depths_into_report(report: dict[str, Any], verification: Verification | None) -> dict[str, Any]:
+    """Write the measured depths into report.json's points (`contact_depth_mm`, CONTRACT.md section 6).
+
+    Each point of each path gets the depth the twin measured there [mm, 4 decimals], or null
+    (the spray gun, a path not replayed, no verification, a point without joints). Changes
+    `report` in place and returns it.
+    """
+    depths = verification.depths_mm if verification is not None else {}
+    for p in report.get("paths", []):
+        d = depths.get((p.get("step_index"), p.get("path")))
+        for i, pt in enumerate(p.get("points", [])):
+            x = None if d is None or i >= len(d) else float(d[i])
+            pt["contact_depth_mm"] = round(x, 4) if x is not None and np.isfinite(x) else None
+    return report
