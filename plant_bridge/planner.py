@@ -54,6 +54,7 @@ from plant_bridge.plans import (
     compile_work,
     load_plan_text,
     plan_for_model,
+    step_tilt_deg,
 )
 from plant_bridge.program_store import ProgramStore
 from plant_bridge.work import Action, ShoeRun, split_visits
@@ -167,7 +168,8 @@ class Planner:
             typed = plan_for_model(plan, self.ctx, model)
         except PlanError as e:
             raise PlanningError(_plan_reason(e)) from None
-        steps = tuple(StepDescription(i, s.step, str(s.tool), s.force_n, tuple(s.paths))
+        steps = tuple(StepDescription(i, s.step, str(s.tool), s.force_n, tuple(s.paths),
+                                      orientation_tolerance_deg=step_tilt_deg(cell, s))
                       for i, s in enumerate(typed.steps) if s.contact)
         key = program_cache_key(cell, model, size, side, plan.content_hash, mesh_path,
                                 tools={s.tool for s in steps}, steps=[s.to_json() for s in steps])

@@ -139,7 +139,7 @@ def test_eq10_virtual_points_are_the_robtargets(cell: Cell) -> None:
 def test_step_specs_refuse_what_the_report_cannot_check() -> None:
     p = arc_path()
     with pytest.raises(StepError, match="orientation_tolerance_deg"):
-        StepSpec(0, "brush", "hard-brush", 40.0, (p,), orientation_tolerance_deg=2.0)
+        StepSpec(0, "brush", "hard-brush", 40.0, (p,), orientation_tolerance_deg=31.0)
     with pytest.raises(StepError, match="force_n"):
         StepSpec(0, "brush", "hard-brush", -1.0, (p,))
     with pytest.raises(StepError, match="speed_mm_s"):

@@ -133,7 +133,7 @@ def test_line_that_ends_early_after_equals() -> None:
         (
             "  brush hard sped=500rpm force=4N paths=toe",
             "sped",
-            "unknown key 'sped'; brush takes force, paths, speed, wax; did you mean speed?",
+            "unknown key 'sped'; brush takes force, paths, speed, tilt, wax; did you mean speed?",
         ),
         ("  dry 10min wax=filling", "wax", "dry takes no wax="),
         ("  brush hard speed=500rpm speed=550rpm force=4N paths=toe", "speed", "speed= is given twice"),

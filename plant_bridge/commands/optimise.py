@@ -20,7 +20,7 @@ import contextlib
 import json
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from plant_bridge.commands._common import add_config_arg, emit, fail
 from twin.cell import Cell, load_cell
 from twin.errors import TwinError
 from twin.optimiser import METHODS, ShoeProgram, StepSpec, optimise_paths, shoe_key
+from twin.optimiser.tasks import default_tilt_deg
 from twin.robot import load_robot
 from twin.shoes import shoe_mesh, validate_side, validate_size
 from twin.templates import project_all
@@ -84,14 +85,15 @@ def steps_from_pairs(cell: Cell, text: str, paths: dict[str, Any]) -> list[StepS
             raise _Refused(f"--tool-paths: force {force!r} is not a number of newtons") from None
         kind = cell.tool(tool).kind
         step = {"roller": "brush", "sponge": "cream", "spray": "spray"}[kind]
-        out.append(StepSpec(i, step, tool, force_n, (paths[path],)))
+        out.append(StepSpec(i, step, tool, force_n, (paths[path],),
+                            orientation_tolerance_deg=default_tilt_deg(cell, tool)))
     return out
 
 
 def steps_from_plan(cell: Cell, plan_arg: str, model: str, size: float, side: str,
                     mesh: Path | None) -> tuple[list[StepSpec], str]:
     """The contact steps of a library plan or a plan file, their templates projected on the shoe."""
-    from plant_bridge.plans import PlanContext, PlanError, PlanLibrary, load_plan_text, plan_for_model
+    from plant_bridge.plans import PlanContext, PlanError, PlanLibrary, load_plan_text, plan_for_model, step_tilt_deg
 
     ctx = PlanContext.from_cell(cell)
     try:
@@ -112,13 +114,14 @@ def steps_from_plan(cell: Cell, plan_arg: str, model: str, size: float, side: st
         raise _Refused(f"--plan {plan_arg}: {e.strerror or e}") from None
     names = sorted({p for s in plan.steps if s.contact for p in s.paths})
     projected = project_all(cell, model, size, side, mesh, names=names)
-    steps = [StepSpec(i, s.step, str(s.tool), s.force_n, tuple(projected[p] for p in s.paths))
+    steps = [StepSpec(i, s.step, str(s.tool), s.force_n, tuple(projected[p] for p in s.paths),
+                      orientation_tolerance_deg=step_tilt_deg(cell, s))
              for i, s in enumerate(plan.steps) if s.contact]
     return steps, plan.content_hash
 
 
 # ------------------------------------------------------------------ output
-def _summary(program: ShoeProgram, out: Path, problems: list[str] | None, plan_hash: str | None) -> dict[str, Any]:
+def _summary(program: ShoeProgram, out: Path, problems: Sequence[str] | None, plan_hash: str | None) -> dict[str, Any]:
     paths = []
     for r in program.paths.values():
         paths.append({"step_index": r.step_index, "step": r.step, "path": r.path, "tool": r.tool,
@@ -129,14 +132,14 @@ def _summary(program: ShoeProgram, out: Path, problems: list[str] | None, plan_h
     return {"out": str(out), "report": str(out / "report.json"), "feasible": program.feasible,
             "method": program.method, "shoe": program.shoe_key, "plan_hash": plan_hash,
             "modules": [str(out / f"{m}.mod") for m in program.modules], "verified": problems is not None,
-            "problems": problems or [], "paths": paths}
+            "problems": list(problems or []), "paths": paths}
 
 
 def _round(x: float, digits: int) -> float | None:
     return round(float(x), digits) if x == x and abs(x) != float("inf") else None
 
 
-def _text(program: ShoeProgram, out: Path, problems: list[str] | None) -> str:
+def _text(program: ShoeProgram, out: Path, problems: Sequence[str] | None) -> str:
     lines = [f"{program.shoe_key}: {len(program.paths)} paths, method {program.method}, written to {out}"]
     for r in program.paths.values():
         head = f"  step {r.step_index + 1} {r.step:6s} {r.path:10s} {r.tool:11s}"
@@ -147,18 +150,24 @@ def _text(program: ShoeProgram, out: Path, problems: list[str] | None) -> str:
         else:
             lines.append(f"{head} INFEASIBLE: {r.reason}")
     if problems is not None:
-        lines.append("  replay in PyBullet: " + ("no contact but the intended ones" if not problems else
-                                                 f"{len(problems)} problem(s)"))
+        lines.append("  replay in PyBullet, contact depths measured: " + (
+            "every contact at its planned depth, nothing else touched" if not problems
+            else f"{len(problems)} problem(s)"))
         lines.extend(f"    {p}" for p in problems)
     return "\n".join(lines)
 
 
 def _verify(cell: Cell, robot: Any, program: ShoeProgram, mesh: Any) -> list[str]:
-    """The PyBullet replay; what PyBullet prints (its banner, URDF warnings) goes to stderr, not into --json."""
-    with _stdout_to_stderr():
-        from twin.optimiser.verify import verify_in_twin
+    """The twin's replay, its measured depths written into the report's points (`contact_depth_mm`).
 
-        return verify_in_twin(cell, robot, program, mesh)
+    What PyBullet prints (its banner, URDF warnings) goes to stderr, not into --json.
+    """
+    with _stdout_to_stderr():
+        from twin.optimiser.verify import twin_depths_into_report, verify_in_twin
+
+        verification = verify_in_twin(cell, robot, program, mesh)
+    twin_depths_into_report(program.report, verification)
+    return verification.problems
 
 
 @contextlib.contextmanager
@@ -221,6 +230,6 @@ def _run(args: argparse.Namespace) -> int:
         return fail(f"{bad} of {len(program.paths)} paths are infeasible; {args.out / 'report.json'} says why",
                     _EXIT_INFEASIBLE)
     if problems:
-        return fail(f"the PyBullet replay found {len(problems)} contact(s) other than the intended ones",
-                    _EXIT_INFEASIBLE)
+        return fail(f"the twin's replay found {len(problems)} problem(s): a contact off its planned depth or "
+                    "something else touched", _EXIT_INFEASIBLE)
     return 0

@@ -10,7 +10,7 @@ re-prints sources in it (`plan fmt`);
 """
 
 from plant_bridge.plans.checker import check, check_plan, load_plan_text
-from plant_bridge.plans.compiler import compile_work, module_name, plan_for_model
+from plant_bridge.plans.compiler import compile_work, module_name, plan_for_model, step_tilt_deg
 from plant_bridge.plans.context import (
     PlanContext,
     RollerSpec,
@@ -92,4 +92,5 @@ __all__ = [
     "parse_partial",
     "parse_text",
     "plan_for_model",
+    "step_tilt_deg",
 ]

@@ -28,7 +28,7 @@ from plant_bridge.plans.model import Plan, Step
 from plant_bridge.plans.parser import Library, parse_partial
 from plant_bridge.plans.steps import did_you_mean
 from plant_bridge.plans.syntax import ParseLimits
-from plant_bridge.plans.vocabulary import ALL_PATHS, STEPS
+from plant_bridge.plans.vocabulary import ALL_PATHS, MAX_TILT_DEG, STEPS
 
 __all__ = ["check", "check_plan", "load_plan_text"]
 
@@ -72,6 +72,9 @@ def _check_tool(step: Step, ctx: PlanContext) -> list[Diagnostic]:
 
 def _check_values(step: Step, ctx: PlanContext, upper: str) -> list[Diagnostic]:
     out: list[Diagnostic] = []
+    if step.tilt_deg is not None and step.tilt_deg > MAX_TILT_DEG:
+        out.append(_diag(step, "tilt", f"tilt {format_number(step.tilt_deg)} deg is more than "
+                                       f"{format_number(MAX_TILT_DEG)} deg off the template's direction"))
     rule = ctx.uppers.get(upper)
     tool = step.tool or ""
     if step.step in ("brush", "polish") and tool in ctx.rollers:

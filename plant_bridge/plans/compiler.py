@@ -42,8 +42,10 @@ from plant_bridge.plans.work import (
     Take,
     WaxFeed,
 )
+from twin.cell import Cell
+from twin.optimiser.tasks import default_tilt_deg
 
-__all__ = ["SIDES", "RAPID_NAME_MAX", "module_name", "plan_for_model", "compile_work"]
+__all__ = ["SIDES", "RAPID_NAME_MAX", "module_name", "plan_for_model", "compile_work", "step_tilt_deg"]
 
 SIDES = ("left", "right")
 RAPID_NAME_MAX = 32  # RAPID identifiers: letters, digits, underscore, a letter first, at most 32
@@ -62,6 +64,13 @@ def module_name(shoe_id: str, step_index: int, path: str) -> str:
         base = "M" + base
     digest = hashlib.sha256(f"{shoe_id}\0{step_index}\0{path}".encode()).hexdigest()[:6]
     return f"{base[: RAPID_NAME_MAX - 7]}_{digest}"
+
+
+def step_tilt_deg(cell: Cell, step: Step) -> float:
+    """[deg] how far the tool may turn off the template's axis on a contact step: `tilt=`, else the tool default."""
+    if step.tilt_deg is not None:
+        return float(step.tilt_deg)
+    return default_tilt_deg(cell, str(step.tool))
 
 
 def _where(plan: Plan, step: Step, what: str) -> tuple[str, int, int, int]:

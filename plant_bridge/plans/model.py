@@ -83,6 +83,7 @@ class Step:
     solvent: str | None = None
     cream: str | None = None
     duration_s: float | None = None
+    tilt_deg: float | None = None  # `tilt=`: how far the tool may turn off the template's axis (None: tool default)
     paths: tuple[str, ...] = ()  # template names as written; ("all",) means every template
     line: int = field(default=0, compare=False)
     col: int = field(default=0, compare=False)
@@ -128,6 +129,7 @@ class Step:
             "paths": list(self.paths),
             "solvent": self.solvent,
             "cream": self.cream,
+            "tilt_deg": json_number(self.tilt_deg),
         }
 
 
@@ -199,7 +201,7 @@ def _key_text(step: Step, key: str) -> str | None:
     if value is None or value == ():
         return None
     if spec.kind == "quantity":
-        unit = {"speed": "rpm", "volume": "ml", "force": "N"}[spec.unit_kind or ""]
+        unit = {"speed": "rpm", "volume": "ml", "force": "N", "angle": "deg"}[spec.unit_kind or ""]
         return f"{key}={format_number(value)}{unit}"
     if spec.kind == "names":
         return f"{key}={','.join(value)}"

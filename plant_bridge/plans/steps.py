@@ -68,8 +68,9 @@ def _quantity(q: Quantity, kind: str, what: str, line: int, file: str) -> tuple[
     value = float(q.number) * factor
     if not math.isfinite(value) or abs(value) > 1e12:
         return None, Diagnostic(file, line, q.col, f"{q.text} is too large a number", length=len(q.text))
-    if value <= 0:
-        return None, Diagnostic(file, line, q.col, f"{what} must be positive, not {q.text}", length=len(q.text))
+    if value < 0 or (value == 0 and kind != "angle"):
+        sign = "0 or more" if kind == "angle" else "positive"
+        return None, Diagnostic(file, line, q.col, f"{what} must be {sign}, not {q.text}", length=len(q.text))
     return value, None
 
 

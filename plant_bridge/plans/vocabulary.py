@@ -12,6 +12,9 @@ Step signatures (`T` a tool word, `D` a duration, `k=` keys; `[]` optional):
     polish  T    speed=rpm  [wax=NAME]    force=N    paths=P
     spray   [T]  solvent=NAME                        paths=P     T defaults to `spray-gun`
 
+Every contact step may also say `tilt=Ndeg` (0 to 30): how far the tool may turn off the
+template's direction on that step; without it the tool's default in config holds.
+
 `paths=` is a comma list of trajectory templates of the shoe type, or `all`. Speed and
 paths are never defaulted: a plan states its set points, so its hash pins them down.
 """
@@ -28,6 +31,7 @@ __all__ = [
     "KeySpec",
     "KEYS",
     "KEY_ORDER",
+    "MAX_TILT_DEG",
     "StepSpec",
     "STEPS",
     "KEYWORDS",
@@ -46,6 +50,7 @@ UNITS = MappingProxyType(
         "s": ("time", 1.0),
         "min": ("time", 60.0),
         "h": ("time", 3600.0),
+        "deg": ("angle", 1.0),
     }
 )
 
@@ -56,6 +61,7 @@ UNIT_KINDS = MappingProxyType(
         "speed": ("rpm",),
         "force": ("N",),
         "time": ("s", "min", "h"),
+        "angle": ("deg",),
     }
 )
 
@@ -79,12 +85,14 @@ KEYS = MappingProxyType(
         "wax": KeySpec("wax", "wax", "name", None, "wax=filling"),
         "cream": KeySpec("cream", "cream", "name", None, "cream=black"),
         "solvent": KeySpec("solvent", "solvent", "name", None, "solvent=protective"),
+        "tilt": KeySpec("tilt", "tilt_deg", "quantity", "angle", "tilt=10deg"),
         "paths": KeySpec("paths", "paths", "names", None, "paths=toe,vamp"),
     }
 )
 
 # The canonical order of keys on a step line (the contract's order for its example).
-KEY_ORDER: tuple[str, ...] = ("speed", "amount", "cream", "wax", "solvent", "force", "paths")
+KEY_ORDER: tuple[str, ...] = ("speed", "amount", "cream", "wax", "solvent", "force", "tilt", "paths")
+MAX_TILT_DEG = 30.0  # `tilt=` takes 0 to this many degrees
 
 
 @dataclass(frozen=True)
@@ -132,7 +140,7 @@ STEPS = MappingProxyType(
             False,
             "sponge",
             "amount paths",
-            "cream force",
+            "cream force tilt",
             wets=True,
             example="cream sponge amount=1.5ml paths=toe,vamp",
         ),
@@ -143,7 +151,7 @@ STEPS = MappingProxyType(
             True,
             None,
             "speed force paths",
-            "wax",
+            "wax tilt",
             needs_dry_shoe=True,
             example="brush hard speed=500rpm wax=filling force=40N paths=toe",
         ),
@@ -153,7 +161,7 @@ STEPS = MappingProxyType(
             True,
             None,
             "speed force paths",
-            "wax",
+            "wax tilt",
             needs_dry_shoe=True,
             example="polish soft speed=750rpm wax=high-gloss force=25N paths=toe",
         ),
@@ -163,6 +171,7 @@ STEPS = MappingProxyType(
             False,
             "spray-gun",
             "solvent paths",
+            "tilt",
             wets=True,
             example="spray solvent=protective paths=all",
         ),

@@ -1,7 +1,8 @@
 """Is an optimised path feasible? The hard constraints, and a reason a person can act on.
 
-A path is feasible when at every point the robot reaches the pose (the primary task holds
-within the contract's 0.5 mm and 1 degree, checked with pinocchio's forward kinematics),
+A path is feasible when at every point the robot reaches the pose (the target on the TCP
+within the contract's 0.5 mm, the tool's z within the step's tolerance of the template's
+axis, checked with the forward kinematics),
 every joint is inside its limits, the manipulability is at least `manip_min`, nothing
 but the intended contact comes closer than `clearance_min`, and no joint jumps more than
 `max_joint_step_rad` between neighbouring points (a branch flip the controller cannot
@@ -34,11 +35,12 @@ __all__ = [
     "describe",
     "unreachable",
     "felt_violation",
+    "felt_fails",
     "only_the_felt_binds",
 ]
 
 POSITION_TOL_M = 0.0005  # the contract's check
-ANGLE_TOL_DEG = 1.0
+ANGLE_TOL_DEG = 0.05  # [deg] beyond the path's tolerance (the contract's check allows 0.1)
 
 _SUGGEST = {
     "reach": "the pose is outside the robot's workspace on this tool: change the template's orientation angles "
@@ -83,15 +85,15 @@ class Evaluation:
 
 
 def _fk_errors(kin: BatchKinematics, task: PathTask, st: PathState) -> tuple[np.ndarray, np.ndarray]:
-    """Position [m] and angle [deg] errors of the primary task from the forward kinematics of the joints.
+    """Position error [m] of the primary task, and how far [deg] the tool's z lies off the template's axis.
 
-    The analytic forward kinematics, which `tests/test_robot.py` holds equal to pinocchio's.
+    From the analytic forward kinematics, which `tests/test_robot.py` holds equal to pinocchio's.
     """
     T_bs = kin.fk(st.q) @ np.linalg.inv(task.T_shoe_flange)[None]
     R = T_bs[:, :3, :3]
     target = np.einsum("nij,nj->ni", R, task.points) + T_bs[:, :3, 3]
     pos = np.linalg.norm(target - st.C[:, :3, 3], axis=1)
-    c = np.clip(-np.einsum("nij,nj,ni->n", R, task.normals, st.C[:, :3, 2]), -1.0, 1.0)
+    c = np.clip(np.einsum("nij,nj,ni->n", R, task.axes, st.C[:, :3, 2]), -1.0, 1.0)
     return pos, np.degrees(np.arccos(c))
 
 
@@ -168,10 +170,12 @@ def evaluate_path(
             v.append(Violation(i + 1, "jump", f"{names[j]} jumps {np.degrees(steps[i, j]):.0f} deg from the "
                                               "previous point (another wrist or arm configuration)"))
     pos, ang = _fk_errors(BatchKinematics(robot), task, st)
-    bad = np.flatnonzero((pos > POSITION_TOL_M) | (ang > ANGLE_TOL_DEG))
+    allowed_deg = float(np.degrees(task.tolerance_rad)) + ANGLE_TOL_DEG
+    bad = np.flatnonzero((pos > POSITION_TOL_M) | (ang > allowed_deg))
     if len(bad):
         i = int(bad[0])
-        v.append(Violation(i, "accuracy", f"the target is {pos[i] * 1000:.2f} mm and {ang[i]:.2f} deg off the TCP"))
+        v.append(Violation(i, "accuracy", f"the target is {pos[i] * 1000:.2f} mm off the TCP and the tool "
+                                          f"{ang[i]:.2f} deg off the template's axis ({allowed_deg:.2f} allowed)"))
     min_clear, nearest, missing, close_pts = np.inf, None, (), ()
     if collision is not None and len(pairs):
         poses = collision.body_poses(st.frames)
@@ -213,6 +217,11 @@ def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
     tilts = bool(task.free[TILT_X] or task.free[TILT_Y])
     return bool(evaluation.violations) and not tilts and all(
         v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
+
+
+def felt_fails(evaluation: Evaluation) -> bool:
+    """Whether the shoe lies too deep in a roller's felt somewhere on the path."""
+    return any(v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
 
 
 def felt_violation(task: PathTask, depths: np.ndarray, surface: ShoeSurface) -> Violation | None:

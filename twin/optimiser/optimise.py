@@ -9,14 +9,21 @@ null-space terms).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.dls import dls_path
 from twin.optimiser.errors import UnknownMethod
-from twin.optimiser.feasibility import Evaluation, describe, evaluate_path, only_the_felt_binds, unreachable
+from twin.optimiser.feasibility import (
+    Evaluation,
+    describe,
+    evaluate_path,
+    felt_fails,
+    only_the_felt_binds,
+    unreachable,
+)
 from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
 from twin.optimiser.redundancy import Gains, PathState, Solver
@@ -25,6 +32,9 @@ from twin.optimiser.tasks import METHODS, N_PARAMS, TILT_X, TILT_Y, PathTask
 from twin.robot import Robot
 
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
+
+_TILTS = np.zeros(N_PARAMS, dtype=bool)
+_TILTS[[TILT_X, TILT_Y]] = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +129,12 @@ class PathOptimiser:
                 best = (rank, st, ev, iters)
             if ev.feasible or only_the_felt_binds(task, ev):  # no other seed changes how the shoe meets the felt
                 break
+        if best is not None and not best[2].feasible and self._felt_binds(task, best[2]):
+            # the tilts let the felt's edge dig in: the path with the tool on the template's axis may hold
+            upright = replace(task, free=task.free & ~_TILTS)
+            again = self.optimise(upright, method, q_seed)
+            if again.feasible:
+                return replace(again, task=task, seconds=time.perf_counter() - t0)
         if best is None:
             v = unreachable(task, first_gap or 0)
             return PathSolution(task, method, np.full((len(task), 6), np.nan), np.zeros((len(task), N_PARAMS)),
@@ -126,6 +142,11 @@ class PathOptimiser:
                                 False, describe(task, v), None, 0, time.perf_counter() - t0)
         _, st, ev, iters = best
         return self._solution(task, method, st, ev, iters, t0)
+
+    @staticmethod
+    def _felt_binds(task: PathTask, ev: Evaluation) -> bool:
+        """Whether a roller's path with free tilts fails on the felt's depth (and nothing worse)."""
+        return bool(task.tool.is_roller and (task.free[TILT_X] or task.free[TILT_Y]) and felt_fails(ev))
 
     def _fixed_felt_depths(self, task: PathTask) -> np.ndarray | None:
         """(N,) [m] the felt's depths of a roller's path whose tilts are not free, else None.

@@ -31,7 +31,7 @@ class PathResult:
     min_clearance: float  # [m]
     min_manipulability: float
     targets: np.ndarray  # (N, 3) shoe frame
-    normals: np.ndarray  # (N, 3) the direction the tool axis is against (the outward normal), shoe frame
+    normals: np.ndarray  # (N, 3) the shoe surface's true outward unit normals at the targets, shoe frame
     tcp: np.ndarray  # (N, 4, 4) the contact frames used, pressed, base frame
     contact_angles: np.ndarray  # (N,) [rad] phi on a roller's circumference (0 elsewhere)
     method: str
@@ -40,6 +40,8 @@ class PathResult:
     speed_mm_s: float
     depth_m: float
     contact_depths_m: np.ndarray | None = None  # (N,) how deep the shoe lies in a roller's felt (None: not a roller)
+    axes: np.ndarray | None = None  # (N, 3) the direction the tool presses along (template's angles), shoe frame
+    tolerance_deg: float = 0.0  # how far the tool's z may turn off `axes`
 
     @property
     def duration_s(self) -> float:

@@ -46,7 +46,7 @@ from twin.optimiser.collision import CollisionModel, Contact, DistanceMemory
 from twin.optimiser.kinematics import BatchKinematics, ChainFrames
 from twin.optimiser.tasks import TILT_X, TILT_Y, PathTask
 
-__all__ = ["Gains", "PathState", "Solver"]
+__all__ = ["Gains", "PathState", "Solver", "within_cone"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +88,23 @@ class PathState:
     contact_grads: list[np.ndarray]
     cost: float
     parts: dict[str, float]
+
+
+def within_cone(task: PathTask, s: np.ndarray) -> None:
+    """Scales the two tilts (in place) back onto the disc of the path's tolerance.
+
+    The tool's z is then at most the tolerance off the template's axis: with tilts a and b
+    it lies arccos(cos a cos b) <= sqrt(a^2 + b^2) off.
+    """
+    tol = task.tolerance_rad
+    if tol <= 0.0:
+        return
+    r = np.hypot(s[:, TILT_X], s[:, TILT_Y])
+    over = r > tol
+    if np.any(over):
+        k = tol / r[over]
+        s[over, TILT_X] *= k
+        s[over, TILT_Y] *= k
 
 
 def _quadratic(Hd: np.ndarray, Ho: np.ndarray, x: np.ndarray) -> float:
@@ -303,6 +320,7 @@ class Solver:
                     dx *= g.max_step_rad / big
                 s1 = st.s.copy()
                 s1[:, cols] = np.clip(st.s[:, cols] + dx, task.lower[cols], task.upper[cols])
+                within_cone(task, s1)
                 dx = s1[:, cols] - st.s[:, cols]
                 trial = self.evaluate(task, s1, branch, st.q, pairs, with_basis=False)
                 predicted = -float(np.sum(grad * dx)) - 0.5 * _quadratic(Hd, Ho, dx)

@@ -25,6 +25,7 @@ __all__ = ["Seed", "ClearanceScore", "initial_parameters", "seeds"]
 
 _TWO_PI = 2.0 * np.pi
 _SUBSAMPLE = 24
+CONTACT_SHIFTS_RAD = (0.0, -0.9, 0.9, -1.5, 1.5)  # whole-path shifts of a roller's contact angle tried
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,7 +52,12 @@ def initial_parameters(task: PathTask) -> list[np.ndarray]:
         else:
             s[:, ROLL] = roll
         if task.free[CONTACT]:
-            s[:, CONTACT] = contact_angles(task.tool_rotation(s), task.tool.arc_rad)
+            phi = contact_angles(task.tool_rotation(s), task.tool.arc_rad)
+            for shift in CONTACT_SHIFTS_RAD:  # the contact on the roller's front, its top or its underside
+                s2 = s.copy()
+                s2[:, CONTACT] = np.clip(phi + shift, -task.tool.arc_rad, task.tool.arc_rad)
+                out.append(s2)
+            continue
         out.append(s)
     return out
 

@@ -46,6 +46,7 @@ __all__ = [
     "ToolContact",
     "PathTask",
     "pressing_depth_m",
+    "default_tilt_deg",
     "tool_contact",
     "path_task",
 ]
@@ -56,7 +57,8 @@ ROLL, CONTACT, TILT_X, TILT_Y, OFFSET_X, OFFSET_Y, OFFSET_Z = range(7)
 N_PARAMS = len(PARAMS)
 FACE_FRACTION = 0.5  # a sponge's contact stays within this fraction of its radius from the centre
 DEFAULT_STANDOFF_TOLERANCE = 0.03  # [m] the spray gun's stand-off may vary this much
-MAX_TOLERANCE_DEG = 0.9  # the contract checks the normal against the TCP's z within 1 degree
+MAX_TOLERANCE_DEG = 30.0  # the macro-language's `tilt=` (CONTRACT.md section 4): 0 to 30 degrees
+DEFAULT_TILT_DEG = {"roller": 5.0, "sponge": 10.0, "spray": 15.0}  # a tool's default unless it says `tilt_deg`
 DEFAULT_ARC_DEG = 110.0  # |phi| at most this on a roller unless the tool says `contact_arc_deg`
 
 
@@ -68,7 +70,8 @@ class StepSpec:
     projected templates in the order the robot runs them; `force_n` the pressing force
     (None: no pressing); `speed_mm_s` the speed along the path (None: the cell's
     `motion.path_speed`); `zone_mm` the RAPID zone between points;
-    `orientation_tolerance_deg` how far the tool may tilt off the normal (at most 0.9).
+    `orientation_tolerance_deg` how far the tool may turn off the template's axis (0 to
+    `MAX_TOLERANCE_DEG`; the step's `tilt=`, else the tool's `default_tilt_deg`).
     """
 
     index: int
@@ -93,7 +96,7 @@ class StepSpec:
                 self.index,
                 "orientation_tolerance_deg",
                 self.orientation_tolerance_deg,
-                f"0 to {MAX_TOLERANCE_DEG} (the report's check allows 1 degree off the normal)",
+                f"0 to {MAX_TOLERANCE_DEG:g} degrees (the macro-language's tilt=)",
             )
         for p in self.paths:
             if not isinstance(p, ProjectedPath):
@@ -112,6 +115,18 @@ def pressing_depth_m(cell: Cell, tool: str, force_n: float | None) -> float:
     if force_n is None:
         return float(t.params.get("depth_mm", 2.0 if t.kind == "sponge" else 0.0)) / 1000.0
     return max(float(force_n), 0.0) / t.compliance_n_per_mm / 1000.0
+
+
+def default_tilt_deg(cell: Cell, tool: str) -> float:
+    """[deg] how far `tool` may turn off a template's axis on a step that does not say `tilt=`.
+
+    The tool's `tilt_deg` in config, else `DEFAULT_TILT_DEG` by kind (cell.toml gives the reasons).
+    """
+    t = cell.tool(tool)
+    value = float(t.params.get("tilt_deg", DEFAULT_TILT_DEG.get(t.kind, 0.0)))
+    if not 0.0 <= value <= MAX_TOLERANCE_DEG:
+        raise StepError(-1, f"{tool} tilt_deg", value, f"0 to {MAX_TOLERANCE_DEG:g} degrees")
+    return value
 
 
 @dataclass(frozen=True)
@@ -214,13 +229,26 @@ class PathTask:
     upper: np.ndarray  # (7,)
     spacing: float = 0.0
     roll_choices: tuple[float, ...] = field(default=(0.0,))
+    surface_normals: np.ndarray | None = None  # (N, 3) the shoe's true outward normals (None: `normals`)
+    tolerance_rad: float = 0.0  # how far the tool's z may turn off `axes`
 
     def __len__(self) -> int:
         return len(self.points)
 
     def subset(self, idx: np.ndarray) -> PathTask:
         """The same task on some of its points only."""
-        return replace(self, points=self.points[idx], normals=self.normals[idx], R_shoe_tool=self.R_shoe_tool[idx])
+        return replace(self, points=self.points[idx], normals=self.normals[idx], R_shoe_tool=self.R_shoe_tool[idx],
+                       surface_normals=None if self.surface_normals is None else self.surface_normals[idx])
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(N, 3) the direction the tool presses along, as the template's angles make it (shoe frame)."""
+        return -self.normals
+
+    @property
+    def true_normals(self) -> np.ndarray:
+        """(N, 3) the surface's outward unit normals at the targets (shoe frame)."""
+        return self.normals if self.surface_normals is None else self.surface_normals
 
     @property
     def n_free(self) -> int:
@@ -329,4 +357,6 @@ def path_task(
         upper=upper,
         spacing=float(path.spacing),
         roll_choices=tuple(float(r) for r in roll_choices),
+        surface_normals=np.asarray(path.normals, dtype=float),
+        tolerance_rad=float(tol) if method != "dls" else 0.0,
     )
