@@ -103,11 +103,11 @@ def test_last_length_follows_the_paris_point(oxford):
         assert length == pytest.approx((size * 6.667 + 10.0) / 1000.0, rel=1e-6)
 
 
-def test_last_dimensions_scale_with_length(oxford):
+def test_sizes_are_graded_not_magnified(oxford):
+    """Shoemakers' grading (tests/test_shoe_grading.py has the steps): widths grow slower than the length."""
     small, large = cached_last(oxford, 35), cached_last(oxford, 48)
     ratio = large.extents / small.extents
-    assert np.allclose(ratio, ratio[0], rtol=1e-6)
-    assert large.volume / small.volume == pytest.approx(ratio[0] ** 3, rel=1e-6)
+    assert ratio[1] < ratio[0] - 0.05 and ratio[2] < ratio[0]
 
 
 def test_origin_is_the_centre_of_the_flat_opening(oxford):
@@ -291,10 +291,18 @@ def test_shoe_mesh_for_the_service(cell, tmp_path):
         shoe_mesh(cell, "brogue", 42)
     with pytest.raises(ShoeSizeError):
         shoe_mesh(cell, "oxford", 49)
+    # a scan of a size-43 oxford in the scanner's frame: registered into the shoe's frame
+    scan = make_last(cell.shoe_model("oxford"), 43)
+    turn = trimesh.transformations.rotation_matrix(2.0, [0.3, -0.5, 0.8], [0.1, 0.2, 0.3])
+    turn[:3, 3] += [0.4, -0.2, 0.7]
+    scan.apply_transform(turn)
     path = tmp_path / "user.stl"
-    blob(4).export(path)
-    right = shoe_mesh(cell, "oxford", 42, "right", path)
-    left = shoe_mesh(cell, "oxford", 42, "left", path)
+    scan.export(path)
+    right = shoe_mesh(cell, "oxford", 43, "right", path)
+    left = shoe_mesh(cell, "oxford", 43, "left", path)
+    ref = cached_last(cell.shoe_model("oxford"), 43, "right")
+    assert trimesh.proximity.closest_point(ref, right.vertices)[1].max() < 1e-3  # back in the shoe's frame
+    assert np.allclose(right.bounds, ref.bounds, atol=1e-3)
     assert right.is_watertight and left.volume == pytest.approx(right.volume)
     assert np.allclose(left.bounds[:, 1], -right.bounds[::-1, 1])
     assert outward_fraction(left, seed=9) == 1.0

@@ -14,10 +14,11 @@ from hypothesis import strategies as st
 
 from plant_bridge.cli import main
 from tests.meshes import blob
+from tests.scans import scan_of
 from twin.cell import load_cell
 from twin.errors import ConfigError, UnknownName
 from twin.paths import ProjectedPath, resample_polyline, rpy_matrix
-from twin.shoes import cached_last
+from twin.shoes import MeshFitError, cached_last, registered_mesh
 from twin.templates import (
     Template,
     TemplateMissError,
@@ -130,11 +131,15 @@ def test_projection_on_the_canonical_last_keeps_the_waypoints(oxford):
         assert np.linalg.norm(p.points[-1] - t.points[-1]) < 0.002
 
 
-def test_paths_scale_with_the_shoe(cell):
+def test_paths_grow_with_the_shoe_between_its_width_and_length_steps(cell, oxford):
+    """Length, width and height grade by different steps: a path's length grows by a factor
+    between the smallest and the largest of the last's own extent ratios (its bounding box)."""
     small, large = project_all(cell, "oxford", 35), project_all(cell, "oxford", 48)
-    ratio = (48 * 6.667 + 10) / (35 * 6.667 + 10)
+    ratios = cached_last(oxford, 48).extents / cached_last(oxford, 35).extents
+    assert ratios[0] == pytest.approx((48 * 6.667 + 10) / (35 * 6.667 + 10), rel=1e-6)
     for name in REQUIRED:
-        assert large[name].arc_length() / small[name].arc_length() == pytest.approx(ratio, rel=0.03)
+        r = large[name].arc_length() / small[name].arc_length()
+        assert ratios.min() - 0.02 < r < ratios.max() + 0.02, (name, r, ratios)
 
 
 def test_left_paths_mirror_the_right(cell):
@@ -175,18 +180,31 @@ def test_templates_land_on_a_foreign_free_form_mesh(oxford, seed):
     assert np.mean(list(coverage.values())) >= 0.7, coverage
 
 
-def test_project_all_on_a_user_mesh_file(cell, tmp_path):
+def test_project_all_on_a_user_mesh_file(cell, oxford, tmp_path):
+    """A scan of a size-42 oxford in the scanner's frame: registered, then every template lands on it."""
     path = tmp_path / "shoe.ply"
-    blob(5).export(path)
+    scan_of(cached_last(oxford, 42), seed=5).export(path)
     right = project_all(cell, "oxford", 42, "right", path)
     left = project_all(cell, "oxford", 42, "left", path)
-    mesh = trimesh.load(path, force="mesh")
+    on_last = project_all(cell, "oxford", 42, "right")
+    mesh = registered_mesh(oxford, 42, path).mesh
     for name, p in right.items():
-        assert 0.0 < p.coverage <= 1.0
-        check_on_surface(p, mesh, outward=False)
+        assert p.coverage >= 0.95, (name, p.coverage)
+        check_on_surface(p, mesh)
         assert np.allclose(left[name].points, p.points * MIRROR)
-    ex = project_all(cell, "oxford", 42, "right", EXAMPLE_MESH)
-    assert all(p.coverage > 0.5 for p in ex.values())
+        # the registered scan is the last within its bumps: so are the paths on it
+        d = np.linalg.norm(on_last[name].points[:, None, :] - p.points[None, :, :], axis=2).min(axis=1)
+        assert d.max() < 0.004, (name, d.max())
+
+
+def test_a_mesh_that_is_not_the_shoe_is_refused(cell, tmp_path):
+    path = tmp_path / "blob.ply"
+    blob(5).export(path)
+    with pytest.raises(MeshFitError) as e:
+        project_all(cell, "oxford", 42, "right", path)
+    assert e.value.rms_mm > 4.0 and f"{e.value.rms_mm:.1f} mm RMS" in str(e.value)
+    with pytest.raises(MeshFitError):
+        project_all(cell, "oxford", 42, "right", EXAMPLE_MESH)  # the free-form example is no oxford
 
 
 def test_a_template_that_cannot_land_raises(oxford):
@@ -267,12 +285,14 @@ def test_templates_show_writes_a_png(tmp_path, capsys):
     assert all(name in text for name in REQUIRED) and "coverage" in text
 
 
-def test_templates_show_json_on_a_mesh(tmp_path, capsys):
+def test_templates_show_json_on_a_mesh(oxford, tmp_path, capsys):
     out = tmp_path / "mesh.png"
+    scan = tmp_path / "scan.stl"
+    scan_of(cached_last(oxford, 40.5), seed=2).export(scan)
     args = ["templates", "show", "--model", "oxford", "--size", "40.5", "--side", "left"]
     args += [
         "--mesh",
-        str(EXAMPLE_MESH),
+        str(scan),
         "--paths",
         "toe,heel",
         "--tool",

@@ -2,12 +2,14 @@
 
 A template is drawn once on the canonical last (the model's right last of size 42)
 as a list of waypoints in the shoe's frame (`[templates.<name>]` of the model's TOML).
-Projecting it onto another surface (another size, a user's mesh):
+Projecting it onto another surface (another size, graded as a last-maker grades, or a
+user's mesh, first registered to the model's last at the order's size):
 
 1. sample the waypoints' polyline finely and put each sample on the canonical
    surface (closest point), which gives it its normal;
 2. map samples and normals from the canonical last's bounding box to the target's
-   (per-axis ratio of the extents; normals by the inverse ratio);
+   (per-axis ratio of the extents, since length, width and height grade by different
+   steps; normals by the inverse ratio);
 3. cast a ray along each sample's normal, both directions, up to `max_offset`; the
    nearest hit on a surface facing the same way is the sample's image; hits that
    would make the path jump (another part of the shoe) are dropped; the fraction
@@ -36,7 +38,7 @@ from twin.shoes import (
     CANONICAL_SIZE_EU,
     ShoeError,
     cached_last,
-    cached_user_mesh,
+    registered_mesh,
     validate_side,
     validate_size,
 )
@@ -249,7 +251,10 @@ def _projected(model_key: str, size_eu: float, mesh_key: tuple[str, int] | None,
     table = json.loads(model_key)
     template = load_templates(table)[name]
     canonical = cached_last(table, CANONICAL_SIZE_EU, "right")
-    target = cached_last(table, size_eu, "right") if mesh_key is None else cached_user_mesh(mesh_key[0])
+    if mesh_key is None:
+        target = cached_last(table, size_eu, "right")
+    else:
+        target = registered_mesh(table, size_eu, mesh_key[0]).mesh
     return project(template, target, canonical)
 
 
@@ -263,8 +268,9 @@ def project_all(
 ) -> dict[str, ProjectedPath]:
     """Every template of `model` (or those `names`), projected onto the shoe; cached.
 
-    The surface is the model's last at `size_eu`, or the user's mesh (the right shoe in
-    the last's frame) when `mesh_path` is given; the left shoe's paths are the mirror images.
+    The surface is the model's last at `size_eu`, or the user's mesh (the right shoe, in
+    any frame) registered to that last when `mesh_path` is given (`MeshFitError` when it
+    does not fit); the left shoe's paths are the mirror images.
     """
     table = cell.shoe_model(model)
     size = validate_size(size_eu)
@@ -276,8 +282,9 @@ def project_all(
             raise UnknownName(f"template of shoe model {model!r}", n, list(templates))
     mesh_key = None
     if mesh_path is not None:
-        p = Path(mesh_path).resolve()
-        cached_user_mesh(p)  # validates the file; raises a ShoeError subclass
+        p = Path(mesh_path)
+        registered_mesh(table, size, p)  # validates and registers the file; raises a ShoeError subclass
+        p = p.resolve()
         mesh_key = (str(p), p.stat().st_mtime_ns)
     key = _model_key(table)
     out = {}

@@ -9,20 +9,25 @@ normals stay outward). A mesh a user gives is the right shoe in that frame; its 
 is its mirror too.
 
 The parametric last is a sweep of superelliptic cross-sections along the length:
-plan-view width, sole and top profiles (fractions of the last's length, editable in
-the model's `[last]` table) with rounded heel and toe caps, the top clipped flat at
-z = 0 where the opening is. The length follows the Paris point,
-`size_eu * paris_point_mm + toe_allowance_mm`, and every other dimension scales with it.
+plan-view width, sole and top profiles (fractions of the canonical last's length,
+editable in the model's `[last]` table) with rounded heel and toe caps, the top clipped
+flat at z = 0 where the opening is. Sizes are graded by shoemakers' rules (`grading`):
+the length follows the Paris point, `size_eu * paris_point_mm + toe_allowance_mm`; the
+ball width and girth take their own smaller steps (`[grading]`); the heel height stays.
 
-Modules: `sizing` (sizes, sides, the mirror), `last` (the parametric last), `meshes`
-(users' meshes and their checks), `winding` (outward faces), `surface` (`shoe_mesh`),
-`errors` (`ShoeError`, the root of every error here). Every name is importable from
-`twin.shoes`.
+A user's mesh (a scan, in any frame) is registered to the model's last at the order's
+size (`registration`) and refused when it does not fit.
+
+Modules: `sizing` (sizes, sides, the mirror), `grading` (the size steps), `last` (the
+parametric last), `meshes` (users' meshes and their checks), `registration` (a scan onto
+the last), `winding` (outward faces), `surface` (`shoe_mesh`), `errors` (`ShoeError`,
+the root of every error here). Every name is importable from `twin.shoes`.
 """
 
 from __future__ import annotations
 
 from twin.shoes.errors import ShoeError
+from twin.shoes.grading import Grading
 from twin.shoes.last import LastParams, cached_last, make_last
 from twin.shoes.meshes import (
     MESH_SUFFIXES,
@@ -33,7 +38,17 @@ from twin.shoes.meshes import (
     MeshReadError,
     MeshScaleError,
     cached_user_mesh,
+    check_mesh,
     load_mesh,
+)
+from twin.shoes.registration import (
+    DEFAULT_MAX_RMS_MM,
+    MeshFitError,
+    Registration,
+    RegistrationSettings,
+    fit_to_last,
+    register,
+    registered_mesh,
 )
 from twin.shoes.sizing import (
     CANONICAL_SIZE_EU,
@@ -60,7 +75,16 @@ __all__ = [
     "MeshFrameError",
     "MeshNonManifoldError",
     "MeshDegenerateError",
+    "MeshFitError",
+    "DEFAULT_MAX_RMS_MM",
+    "Grading",
     "LastParams",
+    "Registration",
+    "RegistrationSettings",
+    "register",
+    "fit_to_last",
+    "registered_mesh",
+    "check_mesh",
     "validate_size",
     "validate_side",
     "make_last",

@@ -2,9 +2,12 @@
 
 The last is a sweep of superelliptic cross-sections along the length: plan-view width,
 sole and top profiles (fractions of the last's length, editable in the model's `[last]`
-table) with rounded heel and toe caps, the top clipped flat at z = 0 where the opening
-is. The length follows the Paris point, `size_eu * paris_point_mm + toe_allowance_mm`,
-and every other dimension scales with it. In the shoe's frame, metres.
+table, drawn at the canonical size 42) with rounded heel and toe caps, the top clipped
+flat at z = 0 where the opening is. Other sizes are graded as a last-maker grades
+(`twin.shoes.grading`): the length follows the Paris point, `size_eu * paris_point_mm +
+toe_allowance_mm`; the widths and the girths take their own, smaller steps (the
+model's `[grading]` table); the heel height and toe spring stay the same. In the shoe's
+frame, metres.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ import trimesh
 from scipy.interpolate import PchipInterpolator
 
 from twin.errors import ConfigError
-from twin.shoes.sizing import mirror_y, validate_side, validate_size
+from twin.shoes.grading import Grading
+from twin.shoes.sizing import CANONICAL_SIZE_EU, mirror_y, validate_side, validate_size
 
 __all__ = ["LastParams", "make_last", "cached_last"]
 
@@ -50,8 +54,8 @@ class LastParams:
     centre_y: tuple[tuple[float, float], ...]  # the toe's medial offset
     heel_round: float  # length of the heel cap, fraction of L
     toe_round: float
-    exponent_top: float  # superellipse exponents of the cross-section
-    exponent_bottom: float
+    exponent_top: tuple[tuple[float, float], ...]  # superellipse exponents of the cross-section, along u
+    exponent_bottom: tuple[tuple[float, float], ...]
     rings: int  # cross-sections along the length
     around: int  # vertices around a cross-section
 
@@ -64,6 +68,12 @@ class LastParams:
         def prof(key: str, default: list[list[float]]) -> tuple[tuple[float, float], ...]:
             return tuple((float(u), float(v)) for u, v in _profile(table, key, default, where))
 
+        def number_or_prof(key: str, default: float) -> tuple[tuple[float, float], ...]:
+            raw = table.get(key, default)
+            if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+                return ((0.0, float(raw)), (1.0, float(raw)))
+            return prof(key, [[0.0, default], [1.0, default]])
+
         p = cls(
             paris_point_mm=float(table.get("paris_point_mm", 20.0 / 3.0)),
             toe_allowance_mm=float(table.get("toe_allowance_mm", 10.0)),
@@ -73,14 +83,14 @@ class LastParams:
             centre_y=prof("centre_y", [[0, 0.0], [1, 0.0]]),
             heel_round=float(table.get("heel_round", 0.06)),
             toe_round=float(table.get("toe_round", 0.12)),
-            exponent_top=float(table.get("exponent_top", 2.4)),
-            exponent_bottom=float(table.get("exponent_bottom", 4.0)),
+            exponent_top=number_or_prof("exponent_top", 2.4),
+            exponent_bottom=number_or_prof("exponent_bottom", 4.0),
             rings=int(table.get("rings", 60)),
             around=int(table.get("around", 48)),
         )
         if not (0 < p.heel_round < 0.5 and 0 < p.toe_round < 0.5):
             raise ConfigError(where, "heel_round and toe_round must lie between 0 and 0.5")
-        if min(p.exponent_top, p.exponent_bottom) < 1.0:
+        if min(v for _, v in p.exponent_top + p.exponent_bottom) < 1.0:
             raise ConfigError(where, "the section exponents must be at least 1")
         if not (8 <= p.rings <= 400 and 8 <= p.around <= 400):
             raise ConfigError(where, "rings and around must lie between 8 and 400")
@@ -92,33 +102,55 @@ class LastParams:
         return (size_eu * self.paris_point_mm + self.toe_allowance_mm) / 1000.0
 
 
-def _build_last(p: LastParams, size_eu: float) -> trimesh.Trimesh:
-    """The right last of `size_eu`, watertight, faces wound outward."""
-    L = p.length_m(size_eu)
+def _build_last(p: LastParams, size_eu: float, grading: Grading | None = None) -> trimesh.Trimesh:
+    """The right last of `size_eu`, graded from the canonical size, watertight, faces wound outward.
+
+    The profiles give the canonical last (size 42, fractions of its length). At another
+    size: x stretches with the length (Paris point); every width (and the toe's medial
+    offset) by the width factor, so that the ball width takes the grading's width step;
+    every cross-section's height by the height factor, so that the ball girth takes the
+    girth step; the sole's rise above its lowest point (heel pitch, toe spring) stays
+    the same in millimetres.
+    """
+    g = grading if grading is not None else Grading()
+    L0, L = p.length_m(CANONICAL_SIZE_EU), p.length_m(size_eu)
     k = np.arange(1, p.rings + 1) / (p.rings + 1)
     u = (1.0 - np.cos(np.pi * k)) / 2.0  # dense near the heel and the toe caps
 
-    def curve(prof: tuple[tuple[float, float], ...]) -> np.ndarray:
+    def curve(prof: tuple[tuple[float, float], ...], scale: float = L0) -> np.ndarray:
         a = np.asarray(prof)
-        return PchipInterpolator(a[:, 0], a[:, 1])(u) * L
+        return PchipInterpolator(a[:, 0], a[:, 1])(u) * scale
 
     half_w, z_sole, z_top, y_c = curve(p.width) / 2, curve(p.sole), curve(p.top), curve(p.centre_y)
     env = np.ones_like(u)
     h, t = u < p.heel_round, u > 1 - p.toe_round
     env[h] = np.sqrt(1 - ((p.heel_round - u[h]) / p.heel_round) ** 2)
     env[t] = np.sqrt(1 - ((u[t] - 1 + p.toe_round) / p.toe_round) ** 2)
-    z_mid = (z_top + z_sole) / 2
-    half_h = (z_top - z_sole) / 2 * env
+    height = z_top - z_sole  # canonical, unclipped
     half_w = half_w * env
 
     theta = np.linspace(0.0, 2 * np.pi, p.around, endpoint=False)
     c, s = np.cos(theta), np.sin(theta)
-    n = np.where(s >= 0, p.exponent_top, p.exponent_bottom)
-    cy = np.sign(c) * np.abs(c) ** (2 / n)
+    n = np.where(s[None, :] >= 0, curve(p.exponent_top, 1.0)[:, None], curve(p.exponent_bottom, 1.0)[:, None])
+    cy = np.sign(c) * np.abs(c) ** (2 / n)  # (rings, around)
     sz = np.sign(s) * np.abs(s) ** (2 / n)
+
+    # grading: the ball is the widest section
+    ball = int(np.argmax(half_w))
+    ky = g.width_factor(size_eu, CANONICAL_SIZE_EU, 2.0 * half_w[ball])
+    kz = g.height_factor(size_eu, CANONICAL_SIZE_EU, half_w[ball] * cy[ball], height[ball] / 2 * env[ball] * sz[ball],
+                         ky) if size_eu != CANONICAL_SIZE_EU else 1.0
+    tread = float(z_sole.min())
+    rise = z_sole - tread  # heel pitch and toe spring: kept in millimetres
+    z_sole = kz * tread + rise
+    height = kz * height
+    half_w, y_c = ky * half_w, ky * y_c
+
+    z_mid = z_sole + height / 2
+    half_h = height / 2 * env
     x = np.repeat(u * L, p.around)
-    y = (y_c[:, None] + half_w[:, None] * cy[None, :]).ravel()
-    z = np.minimum(z_mid[:, None] + half_h[:, None] * sz[None, :], 0.0).ravel()
+    y = (y_c[:, None] + half_w[:, None] * cy).ravel()
+    z = np.minimum(z_mid[:, None] + half_h[:, None] * sz, 0.0).ravel()
     verts = np.column_stack([x, y, z])
     heel = [0.0, y_c[0], z_mid[0]]
     toe = [L, y_c[-1], z_mid[-1]]
@@ -155,7 +187,7 @@ def _model_name(model: Mapping[str, Any]) -> str:
 
 
 def _last_key(model: Mapping[str, Any]) -> str:
-    d = {"name": _model_name(model), "last": model.get("last", {})}
+    d = {"name": _model_name(model), "last": model.get("last", {}), "grading": model.get("grading", {})}
     return json.dumps(d, sort_keys=True, default=str)
 
 
@@ -166,7 +198,8 @@ def _cached_last(key: str, size_eu: float, side: str) -> trimesh.Trimesh:
     if side == "left":
         mesh = mirror_y(_cached_last(key, size_eu, "right"))
     else:
-        mesh = _build_last(params, size_eu)
+        grading = Grading.from_table(d["grading"], f"shoe model {d['name']!r} [grading]")
+        mesh = _build_last(params, size_eu, grading)
     mesh.vertices.flags.writeable = False
     mesh.faces.flags.writeable = False
     return mesh

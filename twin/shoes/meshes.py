@@ -1,7 +1,10 @@
-"""Shoe meshes users give (STL, OBJ, PLY): read, checked for a shoe in metres in the shoe's frame, wound outward.
+"""Shoe meshes users give (STL, OBJ, PLY): read, checked for a shoe in metres, wound outward.
 
-A mesh a user gives is the right shoe in the shoe's frame; its left is its mirror. Each
-check that fails raises a `ShoeError` subclass saying what to change in the CAD export.
+A mesh a user gives is the right shoe; its left is its mirror. A scan comes in its own
+frame: `twin.shoes.registration` puts it in the shoe's frame by registering it to the
+type's last (`load_mesh(path, in_frame=True)` instead checks that a mesh already is in
+the shoe's frame). Each check that fails raises a `ShoeError` subclass saying what to
+change in the CAD export.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ __all__ = [
     "MeshNonManifoldError",
     "MeshDegenerateError",
     "load_mesh",
+    "check_mesh",
     "cached_user_mesh",
 ]
 
@@ -104,12 +108,13 @@ def _scale_hint(extent: float) -> str:
     return "too small for a shoe in metres; check the export units and scale it to metres"
 
 
-def load_mesh(path: str | Path) -> trimesh.Trimesh:
+def load_mesh(path: str | Path, in_frame: bool = True) -> trimesh.Trimesh:
     """A user's shoe surface (STL, OBJ or PLY; closed or open), checked and wound outward.
 
-    The mesh must be in metres and in the shoe's frame. Raises a `ShoeError` subclass:
-    `MeshReadError`, `MeshEmptyError`, `MeshScaleError`, `MeshFrameError`,
-    `MeshNonManifoldError` or `MeshDegenerateError`.
+    The mesh must be in metres and, with `in_frame`, in the shoe's frame (without it, in
+    any frame: a scan to register). Raises a `ShoeError` subclass: `MeshReadError`,
+    `MeshEmptyError`, `MeshScaleError`, `MeshFrameError`, `MeshNonManifoldError` or
+    `MeshDegenerateError`.
     """
     p = Path(path)
     where = str(p)
@@ -126,7 +131,13 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
         raise MeshReadError(where, "the file holds no triangle mesh")
     if len(loaded.faces) == 0 or len(loaded.vertices) < 3:
         raise MeshEmptyError(where)
-    mesh = trimesh.Trimesh(np.array(loaded.vertices, dtype=float), np.array(loaded.faces), process=True)
+    return check_mesh(trimesh.Trimesh(np.array(loaded.vertices, dtype=float), np.array(loaded.faces), process=True),
+                      where, in_frame)
+
+
+def check_mesh(mesh: trimesh.Trimesh, where: str = "mesh", in_frame: bool = False) -> trimesh.Trimesh:
+    """A shoe surface checked (faces, metres, manifold, degenerate faces; with `in_frame`, the
+    shoe's frame) and wound outward, in place; returns the mesh. Raises a `ShoeError` subclass."""
     if len(mesh.faces) == 0:
         raise MeshEmptyError(where)
 
@@ -134,7 +145,7 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
     if not (_SHOE_EXTENT_M[0] <= extent <= _SHOE_EXTENT_M[1]):
         raise MeshScaleError(where, extent, _scale_hint(extent))
     outside = np.maximum(mesh.bounds[0] - 0.0, 0.0) + np.maximum(0.0 - mesh.bounds[1], 0.0)
-    if float(np.linalg.norm(outside)) > 0.05:
+    if in_frame and float(np.linalg.norm(outside)) > 0.05:
         raise MeshFrameError(where, float(np.linalg.norm(outside)))
 
     degenerate = ~mesh.nondegenerate_faces(height=1e-12)
@@ -151,17 +162,18 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
 
 @functools.lru_cache(maxsize=16)
 def _cached_mesh(path: str, mtime_ns: int, side: str) -> trimesh.Trimesh:
-    mesh = load_mesh(path) if side == "right" else mirror_y(_cached_mesh(path, mtime_ns, "right"))
+    mesh = load_mesh(path, in_frame=False) if side == "right" else mirror_y(_cached_mesh(path, mtime_ns, "right"))
     mesh.vertices.flags.writeable = False
     mesh.faces.flags.writeable = False
     return mesh
 
 
 def cached_user_mesh(path: str | Path, side: str = "right") -> trimesh.Trimesh:
-    """The shared, read-only surface of a user's mesh file (re-read when the file changes)."""
+    """The shared, read-only surface of a user's mesh file, checked, in its own frame (re-read
+    when the file changes). `twin.shoes.registration.registered_mesh` puts it in the shoe's frame."""
     p = Path(path)
     try:
         mtime = p.resolve().stat().st_mtime_ns
     except (OSError, ValueError):  # ValueError: a path with a NUL byte
-        return load_mesh(p)  # raises the right MeshReadError
+        return load_mesh(p, in_frame=False)  # raises the right MeshReadError
     return _cached_mesh(str(p.resolve()), mtime, validate_side(side))

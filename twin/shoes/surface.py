@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 
 from twin.shoes.last import make_last
-from twin.shoes.meshes import cached_user_mesh
+from twin.shoes.registration import registered_mesh
 from twin.shoes.sizing import validate_side, validate_size
 
 __all__ = ["shoe_mesh"]
@@ -20,7 +20,9 @@ def shoe_mesh(
 ) -> trimesh.Trimesh:
     """The surface the cell works on: the user's mesh if given, else the model's last at that size.
 
-    `cell` is a `twin.cell.Cell`; the model must be one of `cell.shoe_models`.
+    `cell` is a `twin.cell.Cell`; the model must be one of `cell.shoe_models`. A user's
+    mesh (the right shoe, in any frame) is registered to the model's last at `size_eu`
+    and returned in the shoe's frame; one that does not fit raises `MeshFitError`.
     Returns a private copy the caller may modify.
     """
     table = cell.shoe_model(model)
@@ -28,5 +30,5 @@ def shoe_mesh(
     side = validate_side(side)
     if mesh_path is None:
         return make_last(table, size, side)
-    m = cached_user_mesh(mesh_path, side)
+    m = registered_mesh(table, size, mesh_path, side).mesh
     return trimesh.Trimesh(np.array(m.vertices), np.array(m.faces), process=False)
