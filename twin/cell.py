@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from twin.config_values import float_list
+from twin.contact_arc import Obstacle, usable_arc
 from twin.defaults import shipped_dir
 from twin.errors import ConfigError, UnknownName
 from twin.geometry import Pose, frame_from_z, quat_to_matrix, transform
@@ -36,6 +37,12 @@ __all__ = [
     "default_config_dir",
     "load_cell",
 ]
+
+
+DEFAULT_ARC_SHOE_RADIUS_MM = 50.0  # a shoe's local radius for the contact arc's margin (a toe cap in plan view)
+DEFAULT_ARC_CLEARANCE_MM = 5.0  # how far the shoe stays from a hood, duct or wax unit at the arc's ends
+
+_BOOTH_PARTS = ("back-wall", "left-wall", "right-wall", "roof", "tray")
 
 
 def default_config_dir() -> Path:
@@ -62,13 +69,14 @@ def _pose(d: Mapping[str, Any], where: str) -> Pose:
 
 @dataclass(frozen=True)
 class Body:
-    """A collision primitive of a machine, in the machine frame."""
+    """A collision primitive of a machine, in the machine frame (a box along the machine's axes)."""
 
     name: str
     kind: str  # "box" | "cylinder"
     size: tuple[float, ...]  # box: [sx, sy, sz]; cylinder: [radius, length]
     position: tuple[float, float, float]
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # cylinder axis
+    part_of: str = ""  # the composite body (a `booth`) it was expanded from, if any
 
 
 @dataclass(frozen=True)
@@ -98,6 +106,7 @@ class Tool:
     centre: tuple[float, float, float]
     axis: tuple[float, float, float]
     params: Mapping[str, Any] = field(default_factory=dict)
+    obstacles: tuple[Body, ...] = field(default=(), repr=False)  # its machine's bodies (machine frame)
 
     @property
     def radius_mm(self) -> float:
@@ -114,6 +123,40 @@ class Tool:
         else:
             d = np.asarray(self.axis, dtype=float)
         return d / np.linalg.norm(d)
+
+    def contact_arc_rad(
+        self, shoe_radius_m: float | None = None, clearance_m: float | None = None
+    ) -> tuple[float, float]:
+        """(lower, upper) [rad] of the contact angle phi where a shoe can be pressed on this roller.
+
+        phi as `ToolContact.frames` turns the nominal contact frame about the roller's axis
+        (y): 0 the nominal contact (`contact_direction`), positive towards the frame's x
+        (x = axis x contact_direction; with the axis along +y and the contact towards -x,
+        +90 deg is the top of the roller, -90 deg its underside). The arc is where the felt
+        is exposed, less a margin for the shoe: a cylinder of the shoe's local radius
+        (`arc_shoe_radius_mm`, default 50 mm) touching the felt at phi stays at least
+        `arc_clearance_mm` (default 5 mm) away from every body of the machine (hood, duct,
+        wax unit, housing; `twin.contact_arc`). It changes with the felt's calibrated radius.
+        The tool's `usable_arc_deg = [lower, upper]` overrides it. lower <= 0 <= upper.
+        """
+        if self.kind != "roller":
+            raise ConfigError(f"[tools.{self.name}]", "only a roller has a contact arc")
+        where = f"[tools.{self.name}]"
+        if "usable_arc_deg" in self.params:
+            lo, hi = (np.radians(v) for v in float_list(self.params, "usable_arc_deg", where, 2))
+            if not -np.pi <= lo <= 0.0 <= hi <= np.pi:
+                raise ConfigError(where, "usable_arc_deg must be [lower, upper], -180 <= lower <= 0 <= upper <= 180")
+            return float(lo), float(hi)
+        rho = shoe_radius_m if shoe_radius_m is not None else float(
+            self.params.get("arc_shoe_radius_mm", DEFAULT_ARC_SHOE_RADIUS_MM)) / 1000.0
+        gap = clearance_m if clearance_m is not None else float(
+            self.params.get("arc_clearance_mm", DEFAULT_ARC_CLEARANCE_MM)) / 1000.0
+        obstacles = tuple(Obstacle(b.kind, tuple(b.size), b.position, b.axis) for b in self.obstacles)
+        try:
+            return usable_arc(self.centre, self.axis, self.contact_direction(), self.radius_mm / 1000.0,
+                              float(self.params.get("width_mm", 80.0)) / 1000.0, obstacles, rho, gap)
+        except ValueError as e:
+            raise ConfigError(where, f"no usable contact arc: {e} by the machine's bodies") from None
 
     def T_machine_contact(self) -> np.ndarray:
         """The tool's contact frame (TCP) in its machine frame: z out of the tool towards the shoe.
@@ -276,18 +319,70 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(str(path), f"not valid TOML: {e}") from None
 
 
+def _booth(b: Mapping[str, Any], w: str) -> list[Body]:
+    """An open booth as plain boxes: back wall, left and right walls, roof and floor tray round an inside.
+
+    `booth = [sx, sy, sz]` is the inside's size, `position` its centre, `opening` the
+    machine axis (+-x or +-y) the open front faces, `wall` the walls' thickness. Left and
+    right are as seen looking into the booth through its opening.
+    """
+    inside = np.asarray(float_list(b, "booth", w), dtype=float)
+    centre = np.asarray(float_list(b, "position", w), dtype=float)
+    t = float(b.get("wall", 0.03))
+    if np.any(inside <= 0.0) or t <= 0.0:
+        raise ConfigError(w, "a booth's inside `booth = [sx, sy, sz]` and its `wall` must be positive")
+    op = np.asarray(float_list(b, "opening", w), dtype=float)
+    k = int(np.argmax(np.abs(op)))
+    if k == 2 or abs(op[k]) < 0.99 * float(np.linalg.norm(op)):
+        raise ConfigError(w, "a booth's `opening` must be [+-1, 0, 0] or [0, +-1, 0] (its boxes lie along the axes)")
+    front = np.zeros(3)
+    front[k] = np.sign(op[k])
+    side = np.cross(front, (0.0, 0.0, 1.0))  # the viewer's left, looking in against `front`
+    j = int(np.argmax(np.abs(side)))
+    h = inside / 2.0
+    outer = inside + 2.0 * t
+    parts: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    size = outer.copy()
+    size[k] = t
+    parts["back-wall"] = (size, centre - front * (h[k] + t / 2.0))
+    depth = inside[k] + t  # the side walls, roof and tray run from the back wall to the opening
+    mid = centre - front * t / 2.0
+    for name, sgn in (("left-wall", 1.0), ("right-wall", -1.0)):
+        size = outer.copy()
+        size[j], size[k] = t, depth
+        parts[name] = (size, mid + sgn * np.sign(side[j]) * np.eye(3)[j] * (h[j] + t / 2.0))
+    for name, sgn in (("roof", 1.0), ("tray", -1.0)):
+        size = outer.copy()
+        size[2], size[k] = t, depth
+        size[j] = inside[j]
+        parts[name] = (size, mid + sgn * np.array([0.0, 0.0, h[2] + t / 2.0]))
+    name = str(b.get("name", "booth"))
+    return [Body(p, "box", tuple(round(float(v), 9) for v in parts[p][0]),
+                 tuple(round(float(v), 9) for v in parts[p][1]), part_of=name)  # type: ignore[arg-type]
+            for p in _BOOTH_PARTS]
+
+
 def _bodies(items: list[dict[str, Any]], where: str) -> tuple[Body, ...]:
-    out = []
+    out: list[Body] = []
     for i, b in enumerate(items):
         w = f"{where}.bodies[{i}]"
+        if "booth" in b:
+            out.extend(_booth(b, w))
+            continue
         if "box" in b:
             kind, size = "box", float_list(b, "box", w)
         elif "cylinder" in b:
             kind, size = "cylinder", float_list(b, "cylinder", w, 2)
         else:
-            raise ConfigError(w, "a body needs `box = [sx, sy, sz]` or `cylinder = [radius, length]`")
+            raise ConfigError(w, "a body needs `box = [sx, sy, sz]`, `cylinder = [radius, length]` or `booth = [...]`")
+        if any(v <= 0.0 for v in size):
+            raise ConfigError(w, "a body's sizes must be positive")
         axis = _unit(float_list(b, "axis", w), w, "axis") if "axis" in b else (0.0, 0.0, 1.0)
         out.append(Body(str(b.get("name", f"body{i}")), kind, size, float_list(b, "position", w), axis))  # type: ignore[arg-type]
+    names = [b.name for b in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(where, f"every body needs a name of its own; {', '.join(dup)} is used twice")
     return tuple(out)
 
 
@@ -350,6 +445,7 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
             centre=float_list(t, "centre", w),  # type: ignore[arg-type]
             axis=_unit(float_list(t, "axis", w), w, "axis"),  # type: ignore[arg-type]
             params=dict(t),
+            obstacles=machines[mach].bodies,
         )
 
     st = raw.get("storages", {})

@@ -59,6 +59,7 @@ class TwinWorld:
         self.flange_link = self.client.getNumJoints(self.robot_id) - 1
         self.T_flange_shoe = cell.T_flange_shoe() if shoe_in_flange is None else shoe_in_flange
         self.machine_ids: dict[str, list[int]] = {}
+        self.body_names: dict[int, str] = {}  # a machine body's id: "<machine>/<body>"
         self.tool_ids: dict[str, int] = {}
         self.storage_ids: dict[int, int] = {}
         self.shoe_ids: dict[str, int] = {}
@@ -86,6 +87,7 @@ class TwinWorld:
             for b in m.bodies:
                 R = np.eye(3) if b.kind == "box" else _axis_to_R(b.axis)
                 ids.append(self._body(b.kind, b.size, T_bm @ transform(R, b.position), (0.55, 0.57, 0.6, 1)))
+                self.body_names[ids[-1]] = f"{name}/{b.name}"
             self.machine_ids[name] = ids
         for name, t in self.cell.tools.items():
             T_bm = self.cell.machine(t.machine).T_base_machine()
@@ -207,9 +209,8 @@ class TwinWorld:
 
     def _names(self) -> dict[int, str]:
         names = {self.robot_id: "robot"}
-        for m, ids in self.machine_ids.items():
-            for i in ids:
-                names[i] = f"machine:{m}"
+        for i, body in self.body_names.items():
+            names[i] = f"machine:{body}"
         for t, i in self.tool_ids.items():
             names[i] = f"tool:{t}"
         for s, i in self.storage_ids.items():
