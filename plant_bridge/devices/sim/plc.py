@@ -3,7 +3,9 @@
 It controls the felt rollers' main motor speed, the suction motors and the wax unit
 (paper section 4), the cream dosage cylinder and the sponge, and the spray valve; its
 physics (`physics`) is stepped on the simulation clock with the robot's actual pressing
-depth as input, and every signal is published as `P/io/plc/<signal>`.
+depth as input (how deep the shoe lies in the tool, `Floor.contact`), and every signal is
+published as `P/io/plc/<signal>`. The felt rollers' force and torque are the drive FMU's; the
+sponge's foam is a spring: `<sponge>.force_n` = its compliance x `<sponge>.pressing_depth_mm`.
 
 Commands (`P/cmd/plc/<command>`): `roller_speed` {"tool", "speed_rpm"} (acks at speed),
 `wax_feed` {"tool", "wax", "feed_mm"}, `suction` {"on"}, `cream_dose` {"cream", "amount_ml",
@@ -50,7 +52,11 @@ class SimPlc(SimDevice):
         self.cell = cell
         self.physics = physics
         self.rollers = {n: t for n, t in cell.tools.items() if t.kind == "roller"}
+        self.sponges = {n: t for n, t in cell.tools.items() if t.kind == "sponge"}
         self.outputs: dict[str, Any] = {"suction": False, "sponge.on": False, "spray.on": False, "spray.solvent": None}
+        for n in self.sponges:
+            self.outputs[f"{n}.pressing_depth_mm"] = 0.0
+            self.outputs[f"{n}.force_n"] = 0.0
         for n in self.rollers:
             self.outputs[f"{n}.wax"] = None
         self.held: set[str] = set()
@@ -105,6 +111,10 @@ class SimPlc(SimDevice):
             contact = self.floor.contact
             for n in self.rollers:
                 self.physics.set_pressing(n, contact[1] if contact and contact[0] == n else 0.0)
+            for n, t in self.sponges.items():
+                depth = max(float(contact[1]), 0.0) if contact and contact[0] == n else 0.0
+                self.outputs[f"{n}.pressing_depth_mm"] = depth
+                self.outputs[f"{n}.force_n"] = t.compliance_n_per_mm * depth
         elif what == "storages":
             for idx, shoe in self.floor.storages.items():
                 if shoe is None and idx in self._storage_kind:

@@ -9,8 +9,14 @@ Macro commands (args):
 - `take` {"source": "transfer"|"storage", "storage": n, "shoe_id"}: approach, descend, grip, lift;
 - `put` {"target": "transfer"|"storage", "storage": n, "shoe_id"}: the reverse;
 - `load` {"module": name}: load `<modules_dir>/<name>.mod` (parsed with `read_module`);
-- `run` {"module": name, "tool", "path", "depth_mm"}: (re)load the module if its file changed,
-  move to the path's start, follow it;
+- `run` {"module": name, "tool", "path", "depth_mm", "shoe"}: (re)load the module if its file
+  changed, move to the path's start, follow it. On a roller or the sponge the shoe presses as
+  deep as the geometry says: at every point the robot reaches, how deep the shoe's mesh lies in
+  the tool's real surface (the felt at its true, worn radius; the sponge's face disc;
+  `twin.contact_depth`) is the floor's contact depth, from which the PLC's physics makes the
+  force and torque. `shoe` {"model", "size_eu", "side", "mesh"} names the shoe held (its mesh
+  is made once and kept); without it the robot cannot know the shoe's surface and presses the
+  commanded `depth_mm` (plus what the cell's idea of the felt's radius misses);
 - `home` {}.
 Status: `joints` (6 floats, rad), `busy`, `holding` (shoe id or null), `tool` (the tool
 being pressed, or null), `placed` {"shoe_id", "location"}, `modules` (names).
@@ -31,13 +37,19 @@ from plant_bridge.devices.sim.base import SimDevice
 from plant_bridge.devices.sim.floor import Floor
 from twin.calibration.photocell import probe_sweep_to_dict
 from twin.cell import Cell
+from twin.contact_depth import ContactGauge
+from twin.errors import TwinError
 from twin.geometry import quat_to_matrix
 from twin.rapid import RapidError, read_module
 from twin.robot import Robot
+from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
 from twin.trajectory import path_times
 
 __all__ = ["SimRobot"]
+
+GAUGES_KEPT = 8  # shoes whose sampled surface the robot keeps (a pair, a few orders in the cell)
+_CONTACT_STEP_MM = 1e-3  # the floor hears a new contact depth when it changed by this much
 
 
 class SimRobot(SimDevice):
@@ -58,6 +70,7 @@ class SimRobot(SimDevice):
         self.io_rate_hz = float(cell.sim.get("io_rate_hz", 20.0))
         self.max_wall_rate_hz = 60.0
         self.fraction = cell.motion.transfer_speed_fraction
+        self._gauges: dict[tuple[str, float, str, str | None], ContactGauge] = {}  # by shoe, latest last
 
     async def run(self) -> None:
         self.publish("joints", self.q.tolist())
@@ -234,7 +247,9 @@ class SimRobot(SimDevice):
         if plan_r is not None and now_r is not None and abs(float(plan_r) - float(now_r)) > 1e-6:
             # the brush TCP moved since the module was made (wear): follow it, as a tooldata update does
             q_path = self._shift_along_contact(q_path, tool, (float(plan_r) - float(now_r)) / 1000.0)
-        if self.cell.tool(tool).kind == "roller":
+        kind = self.cell.tool(tool).kind
+        gauge = self._gauge(args.get("shoe")) if kind in ("roller", "sponge") else None
+        if gauge is None and kind == "roller":
             # the felt the shoe meets: commanded depth, plus what the cell's idea of the radius misses
             believed = float(now_r if now_r is not None else self.cell.tool(tool).radius_mm)
             depth = max(0.0, depth + self.true_radius_mm(tool) - believed)
@@ -244,22 +259,61 @@ class SimRobot(SimDevice):
         if first:
             self.record("pass-resumed", self.floor.gripper, f"{name}@{first}")
         rest = q_path[first:]
+        # how deep the shoe lies in the tool at every point it will reach (one call a path: the surface's
+        # samples are picked once per chunk of points), or the commanded depth throughout
+        measured = None if gauge is None else gauge.depths_mm(
+            tool, rest, self.true_radius_mm(tool) if kind == "roller" else None)
+        depths = np.full(len(rest), depth) if measured is None else np.nan_to_num(measured, nan=0.0)
         await self._move_to(rest[0])
         self.publish("tool", tool)
-        self.floor.contact = (tool, depth)
-        self.floor.changed("contact")
+        self._press(tool, float(depths[0]))
+
+        def reached(i: int) -> None:
+            self.note_progress({"point": first + i})
+            self._press(tool, float(depths[i]))
+
         t0 = time.monotonic()
         try:
             flanges = [self.robot.fk(q) for q in rest]
             times = path_times(self.robot, rest, flanges, module.speed_mm_s / 1000.0)
-            await self._follow(times, rest, reached=lambda i: self.note_progress({"point": first + i}))
+            await self._follow(times, rest, reached=reached)
         finally:
             self.floor.contact = None
             self.floor.changed("contact")
             self.publish("tool", None)
         self.record("pass", self.floor.gripper, str(name), float(len(q_path) - first))
         return {"module": name, "points": len(q_path), "duration_s": float(times[-1]),
-                "depth_mm": round(depth, 3), "wall_s": time.monotonic() - t0, "resumed_at": first}
+                "depth_mm": round(float(np.mean(depths)), 3), "measured": measured is not None,
+                "depth_range_mm": [round(float(depths.min()), 3), round(float(depths.max()), 3)],
+                "wall_s": time.monotonic() - t0, "resumed_at": first}
+
+    def _press(self, tool: str, depth_mm: float) -> None:
+        """The floor's contact: the shoe `depth_mm` deep in `tool` (the PLC's physics hears it)."""
+        now = self.floor.contact
+        if now is None or now[0] != tool or abs(now[1] - depth_mm) >= _CONTACT_STEP_MM:
+            self.floor.contact = (tool, depth_mm)
+            self.floor.changed("contact")
+
+    def _gauge(self, shoe: Any) -> ContactGauge | None:
+        """The held shoe's surface, gauged against the tools (made once a shoe); None if `shoe` is not given."""
+        if shoe is None:
+            return None
+        try:
+            key = (str(shoe["model"]), float(shoe["size_eu"]), str(shoe.get("side") or "right"),
+                   None if shoe.get("mesh") is None else str(shoe["mesh"]))
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise self.refuse("run", f"shoe must be {{'model', 'size_eu', 'side', 'mesh'}}, got {shoe!r}") from None
+        gauge = self._gauges.pop(key, None)
+        if gauge is None:
+            try:
+                mesh = shoe_mesh(self.cell, *key)
+            except TwinError as e:
+                raise self.refuse("run", f"shoe {key[0]} {key[1]:g} {key[2]}: {e}") from None
+            gauge = ContactGauge(self.cell, self.robot, np.asarray(mesh.vertices), np.asarray(mesh.faces))
+        self._gauges[key] = gauge  # the latest last
+        while len(self._gauges) > GAUGES_KEPT:
+            del self._gauges[next(iter(self._gauges))]
+        return gauge
 
     def _shift_along_contact(self, Q: np.ndarray, tool: str, toward_m: float) -> np.ndarray:
         """Each point moved `toward_m` along the tool's contact direction into the tool (shoe follows the TCP)."""
