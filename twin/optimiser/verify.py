@@ -101,8 +101,8 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
         col = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=cell.gripper.radius, height=length)
         gripper = c.createMultiBody(0, col, -1, basePosition=[0, 0, -5])
         statics: dict[int, str] = {}
-        for m, ids in world.machine_ids.items():
-            statics.update({i: f"machine:{m}" for i in ids})
+        for m, ids in world.machine_ids.items():  # named by their body where the world names them
+            statics.update({i: f"machine:{world.body_names.get(i, m)}" for i in ids})
         statics.update({i: f"tool:{t}" for t, i in world.tool_ids.items()})
         statics.update({i: f"storage:{s}" for s, i in world.storage_ids.items()})
         for key, r in paths:
