@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ from twin.shoes import (
 from twin.templates import project_all
 
 TYPES = ("oxford", "ankle-boot", "sneaker")
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 @pytest.fixture(scope="module")
@@ -155,3 +157,20 @@ def test_bad_registration_settings_are_config_errors(cell, table, words):
     with pytest.raises(ConfigError) as e:
         fit_to_last(model, 42, make_last(cell.shoe_model("oxford"), 42))
     assert words in str(e.value) and "[registration]" in str(e.value)
+
+
+def test_the_example_scan_fits_and_the_free_form_example_does_not(cell):
+    """examples/scan-oxford-42.stl: a size-42 oxford as a scanner gives it (bumps, noise, the scanner's frame)."""
+    ox = cell.shoe_model("oxford")
+    scan = EXAMPLES / "scan-oxford-42.stl"
+    raw = trimesh.load(scan, force="mesh")
+    assert np.linalg.norm(raw.bounds.mean(axis=0)) > 0.1  # not in the shoe's frame
+    reg = registered_mesh(ox, 42, scan)
+    assert reg.residual_m < 0.002
+    last = cached_last(ox, 42)
+    assert np.allclose(reg.mesh.bounds, last.bounds, atol=0.004)
+    for name, p in project_all(cell, "oxford", 42, "right", scan).items():
+        assert p.coverage >= 0.95, name
+    with pytest.raises(MeshFitError) as e:
+        registered_mesh(ox, 42, EXAMPLES / "freeform.stl")
+    assert e.value.rms_mm > 8.0
