@@ -5,8 +5,8 @@ shoe's top opening, x from the heel towards the toe, z up out of the opening,
 y = z x x (the shoe's left side; for the right shoe the medial side). Metres.
 
 The right shoe is the canonical one; the left is its mirror in y (faces re-wound so
-normals stay outward). A mesh a user gives is the right shoe in that frame; its left
-is its mirror too.
+normals stay outward). A mesh a user gives is the right shoe, in any frame (a
+scanner's): it is registered into the shoe's frame, and its left is its mirror too.
 
 The parametric last is a sweep of superelliptic cross-sections along the length:
 plan-view width, sole and top profiles (fractions of the canonical last's length,
