@@ -85,10 +85,10 @@ def tool_surface(cell: Cell, tool: str, radius_mm: float | None = None) -> ToolS
 
 
 def _in_disc(v: np.ndarray, n: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(depth past the face, within the disc's radius and past the face) of points v (..., 3) from the face's
-    centre, n (..., 3) its normal, broadcast."""
-    depth = -np.sum(v * n, axis=-1)
-    radial2 = np.sum(v * v, axis=-1) - depth**2
+    """(depth past the face, within the disc's radius and past the face), both (k, M), of points v (k, M, 3)
+    from the face's centre, n (k, 3) its normal."""
+    depth = -np.einsum("kmc,kc->km", v, n)
+    radial2 = np.einsum("kmc,kmc->km", v, v) - depth**2
     return depth, (radial2 <= radius * radius) & (depth >= 0.0)
 
 
@@ -164,7 +164,7 @@ def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.nda
         out[k] = 0.0
         if len(idx) == 0:
             continue
-        depth, inside = _in_disc(surface.vertices[idx][None] - c[:, None], n[:, None], r)  # (k, M)
+        depth, inside = _in_disc(surface.vertices[idx][None] - c[:, None], n, r)  # (k, M)
         best = np.max(np.where(inside, depth, 0.0), axis=1, initial=0.0)
         col = surface._col
         col[idx] = np.arange(len(idx))
