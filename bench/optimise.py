@@ -42,7 +42,7 @@ from plant_bridge.commands.optimise import steps_from_plan  # noqa: E402
 from twin.cell import load_cell  # noqa: E402
 from twin.optimiser.collision import CollisionModel  # noqa: E402
 from twin.optimiser.optimise import PathOptimiser  # noqa: E402
-from twin.optimiser.tasks import METHODS, path_task, pressing_depth_m, tool_contact  # noqa: E402
+from twin.optimiser.tasks import METHODS, default_tilt_deg, path_task, pressing_depth_m, tool_contact  # noqa: E402
 from twin.paths import ProjectedPath  # noqa: E402
 from twin.robot import load_robot  # noqa: E402
 from twin.shoes import shoe_mesh  # noqa: E402
@@ -85,7 +85,7 @@ def run(sizes: list[float], side: str, repeat: int, dense: int) -> dict[str, Any
             contact = tool_contact(cell, step.tool, pressing_depth_m(cell, step.tool, step.force_n))
             for path in step.paths:
                 for method in METHODS:
-                    task = path_task(cell, path, contact, method)
+                    task = path_task(cell, path, contact, method, step.orientation_tolerance_deg)
                     sol, cpu, wall = timed(optimiser, task, method, repeat)
                     ev = sol.evaluation
                     rows.append({"size": size, "step": step.step, "tool": step.tool, "path": path.name,
@@ -137,7 +137,7 @@ def run(sizes: list[float], side: str, repeat: int, dense: int) -> dict[str, Any
         dense_rows = []
         for tool, force in (("hard-brush", 40.0), ("soft-brush", 25.0), ("sponge", None), ("spray-gun", None)):
             task = path_task(cell, resample(toe, dense), tool_contact(cell, tool, pressing_depth_m(cell, tool, force)),
-                             "paper")
+                             "paper", default_tilt_deg(cell, tool))
             sol, cpu, wall = timed(optimiser, task, "paper", repeat)
             dense_rows.append({"tool": tool, "points": dense, "feasible": sol.feasible, "cpu_ms": 1000 * cpu,
                                "wall_ms": 1000 * wall, "points_per_s": dense / cpu, "iterations": sol.iterations})

@@ -23,7 +23,7 @@ from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
-EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "freeform.stl"
+EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
 
 
 @pytest.fixture(scope="module")
@@ -111,3 +111,45 @@ def test_the_oracle_finds_what_is_wrong(last_program) -> None:  # noqa: ANN001
     # another shoe's surface: the template's points are not where the tools are
     other = shoe_mesh(load_cell(), "oxford", 40, "left")
     assert len(program_breaches(program.report, program.modules, steps, other)) > 50
+
+
+def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(cell: Cell, robot: Robot) -> None:
+    """CONTRACT.md section 6 on a mesh nobody modelled: `normal` is the mesh's own face normal at `target`,
+    `axis` the template's angles off it (a roller: along it), and the independent kinematics put the tcp on
+    the target and its z within `tolerance_deg` of `axis`."""
+    import trimesh
+
+    paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH)
+    steps = [StepSpec(0, "cream", "sponge", None, (paths["toe"], paths["vamp"]), orientation_tolerance_deg=10.0),
+             StepSpec(1, "spray", "spray-gun", None, (paths["vamp"], paths["heel"]), orientation_tolerance_deg=15.0),
+             StepSpec(2, "brush", "hard-brush", 30.0, (paths["toe"],), orientation_tolerance_deg=5.0)]
+    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
+    mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
+    from tests.fk_oracle import T_flange_shoe, angle_deg, quat_matrix, template_tilt_deg
+
+    T_fs = T_flange_shoe()
+    checked = 0
+    for p in program.report["paths"]:
+        step = next(s for s in steps if s.index == p["step_index"])
+        assert p["tolerance_deg"] == pytest.approx(step.orientation_tolerance_deg)
+        want_tilt = 0.0 if p["tool"] == "hard-brush" else template_tilt_deg("oxford", p["path"])
+        targets = np.asarray([pt["target"] for pt in p["points"]])
+        _closest, _d, tri = trimesh.proximity.closest_point(mesh, targets)
+        for i, pt in enumerate(p["points"]):
+            face_n = mesh.face_normals[tri[i]]
+            assert angle_deg(pt["normal"], face_n) < 5.0, (p["path"], i)
+            assert angle_deg(pt["axis"], -np.asarray(pt["normal"])) == pytest.approx(want_tilt, abs=0.01)
+            if not p["feasible"]:
+                continue
+            T_bs = fk(pt["joints"]) @ T_fs
+            target = T_bs[:3, :3] @ np.asarray(pt["target"]) + T_bs[:3, 3]
+            assert np.linalg.norm(target - np.asarray(pt["tcp"]["position"])) < 0.0005
+            z = quat_matrix(pt["tcp"]["quaternion"])[:, 2]
+            assert angle_deg(z, T_bs[:3, :3] @ np.asarray(pt["axis"])) <= p["tolerance_deg"] + 0.1
+            checked += 1
+    assert checked > 100
+    # the redundancy is used: somewhere the tool is tilted off the axis by more than the old 0.9 degree
+    tilts = [angle_deg(quat_matrix(pt["tcp"]["quaternion"])[:, 2],
+                       (fk(pt["joints"]) @ T_fs)[:3, :3] @ np.asarray(pt["axis"]))
+             for p in program.report["paths"] if p["feasible"] for pt in p["points"]]
+    assert max(tilts) > 1.0

@@ -24,7 +24,7 @@ from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
-EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "freeform.stl"
+EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
 TOOLS = (("hard-brush", 40.0), ("soft-brush", 25.0), ("sponge", None), ("spray-gun", None))
 REASON = re.compile(r"point \d+ of \d+ \(target \[.*\] mm in the shoe\): "
                     r"(reach|limit|singularity|collision|jump|accuracy): .+; suggestion: .+")

@@ -25,9 +25,10 @@ from twin.optimiser import StepSpec, optimise_paths
 from twin.optimiser.penetration import ShoeSurface, felt_depths
 from twin.optimiser.tasks import ToolContact
 from twin.robot import load_robot
+from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
-EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "freeform.stl"
+EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
 RADIUS, WIDTH = 0.075, 0.080
 
 
@@ -102,12 +103,27 @@ REASON = re.compile(r"vamp on hard-brush: point (\d+) of \d+ \(target \[.*\] mm 
                     r"depth 19\.05 mm \+ 1 mm allows .*; suggestion: .*lower the step's force.*tilt=")
 
 
+def _ridged_last(cell: object, path: object, height_m: float = 0.004, aside_m: float = 0.02) -> object:
+    """The size-42 last with a smooth bump `height_m` high beside the middle of `path` (`aside_m` across it,
+    under the felt's 80 mm width but off the path's own points)."""
+    mesh = shoe_mesh(cell, "oxford", 42, "right").copy()
+    i = len(path.points) // 2
+    p, n = path.points[i], path.normals[i]
+    travel = path.points[i + 1] - path.points[i - 1]
+    across = np.cross(n, travel)
+    c = p + aside_m * across / np.linalg.norm(across)
+    v = np.asarray(mesh.vertices)
+    w = height_m * np.exp(-np.sum((v - c) ** 2, axis=1) / (2 * 0.007**2))
+    return trimesh.Trimesh(v + w[:, None] * mesh.vertex_normals, mesh.faces, process=False)
+
+
 def test_a_vamp_deeper_in_the_felt_than_allowed_is_infeasible_and_says_where() -> None:
     cell = load_cell()
     robot = load_robot(cell)
-    paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH, names=["vamp", "toe"])
+    paths = project_all(cell, "oxford", 42, "right", names=["vamp", "toe"])
     steps = [StepSpec(0, "brush", "hard-brush", 40.0, (paths["vamp"], paths["toe"]))]
-    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
+    ridged = _ridged_last(cell, paths["vamp"])
+    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh=ridged)
     vamp, toe = program.paths[(0, "vamp")], program.paths[(0, "toe")]
     assert not vamp.feasible and vamp.module is None
     m = REASON.search(vamp.reason)
@@ -132,14 +148,15 @@ def test_the_contact_angle_does_not_change_how_deep_the_shoe_lies() -> None:
 
     cell = load_cell()
     robot = load_robot(cell)
-    mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
+    mesh = shoe_mesh(cell, "oxford", 42, "right")  # smooth: the toe lies at the pressing depth all along
     surface = ShoeSurface(mesh.vertices, mesh.faces)
-    toe = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH, names=["toe"])["toe"]
+    toe = project_all(cell, "oxford", 42, "right", names=["toe"])["toe"]
     task = path_task(cell, toe, tool_contact(cell, "hard-brush", pressing_depth_m(cell, "hard-brush", 40.0)), "paper")
     sol = PathOptimiser(robot, CollisionModel(cell, robot, mesh), None, surface).optimise(task, "paper",
                                                                                           np.asarray(HOME_SEED))
     assert sol.feasible and np.ptp(sol.s[:, 1]) > math.radians(30)  # the contact moved round the felt
-    s0 = np.zeros_like(sol.s)
+    s0 = sol.s.copy()
+    s0[:, 1] = 0.0  # the same pose on the felt but for the contact angle
     at_zero = felt_depths(surface, task.tool, task.shoe_poses(s0)[0])
     assert np.allclose(felt_depths(surface, task.tool, sol.T_base_shoe), at_zero, atol=1e-9)
     assert np.allclose(at_zero, task.tool.depth_m, atol=0.5e-3)  # the toe lies at the pressing depth

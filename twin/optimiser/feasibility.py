@@ -23,7 +23,7 @@ from twin.optimiser.collision import CollisionModel
 from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
 from twin.optimiser.redundancy import Gains, PathState
-from twin.optimiser.tasks import PARAMS, TILT_X, TILT_Y, PathTask
+from twin.optimiser.tasks import OFFSET_Y, PARAMS, TILT_X, TILT_Y, PathTask
 from twin.robot import Robot
 
 __all__ = [
@@ -214,7 +214,7 @@ def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
     Without a free tilt the shoe's pose against the felt is the primary task's alone: the contact
     angle turns shoe and contact together about the roller's axis, and the roller is a cylinder.
     """
-    tilts = bool(task.free[TILT_X] or task.free[TILT_Y])
+    tilts = bool(task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_Y])
     return bool(evaluation.violations) and not tilts and all(
         v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
 

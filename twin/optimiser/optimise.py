@@ -28,13 +28,13 @@ from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
 from twin.optimiser.redundancy import Gains, PathState, Solver
 from twin.optimiser.seeding import ClearanceScore, seeds
-from twin.optimiser.tasks import METHODS, N_PARAMS, TILT_X, TILT_Y, PathTask
+from twin.optimiser.tasks import METHODS, N_PARAMS, OFFSET_Y, TILT_X, TILT_Y, PathTask
 from twin.robot import Robot
 
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
 
 _TILTS = np.zeros(N_PARAMS, dtype=bool)
-_TILTS[[TILT_X, TILT_Y]] = True
+_TILTS[[TILT_X, TILT_Y, OFFSET_Y]] = True  # what a roller's path is retried without
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,7 +131,8 @@ class PathOptimiser:
                 break
         if best is not None and not best[2].feasible and self._felt_binds(task, best[2]):
             # the tilts let the felt's edge dig in: the path with the tool on the template's axis may hold
-            upright = replace(task, free=task.free & ~_TILTS)
+            upright = replace(task, free=task.free & ~_TILTS, lower=np.where(_TILTS, 0.0, task.lower),
+                              upper=np.where(_TILTS, 0.0, task.upper))
             again = self.optimise(upright, method, q_seed)
             if again.feasible:
                 return replace(again, task=task, seconds=time.perf_counter() - t0)
@@ -146,15 +147,18 @@ class PathOptimiser:
     @staticmethod
     def _felt_binds(task: PathTask, ev: Evaluation) -> bool:
         """Whether a roller's path with free tilts fails on the felt's depth (and nothing worse)."""
-        return bool(task.tool.is_roller and (task.free[TILT_X] or task.free[TILT_Y]) and felt_fails(ev))
+        return bool(task.tool.is_roller and (task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_Y])
+                    and felt_fails(ev))
 
     def _fixed_felt_depths(self, task: PathTask) -> np.ndarray | None:
         """(N,) [m] the felt's depths of a roller's path whose tilts are not free, else None.
 
         Then they are the primary task's alone: the contact angle turns shoe and contact together about
         the roller's axis and a roller is symmetric under its two rolls, so they are measured once, at s = 0.
+        A contact free to slide along the felt's width changes them: None then.
         """
-        if self.surface is None or not task.tool.is_roller or task.free[TILT_X] or task.free[TILT_Y]:
+        if (self.surface is None or not task.tool.is_roller or task.free[TILT_X] or task.free[TILT_Y]
+                or task.free[OFFSET_Y]):
             return None
         T_bs, _ = task.shoe_poses(np.zeros((len(task), N_PARAMS)))
         return felt_depths(self.surface, task.tool, T_bs, task.tool.depth_m - DEPTH_SLACK_M)

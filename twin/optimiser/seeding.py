@@ -52,10 +52,10 @@ def initial_parameters(task: PathTask) -> list[np.ndarray]:
         else:
             s[:, ROLL] = roll
         if task.free[CONTACT]:
-            phi = contact_angles(task.tool_rotation(s), task.tool.arc_rad)
+            phi = contact_angles(task.tool_rotation(s), task.tool.arc)
             for shift in CONTACT_SHIFTS_RAD:  # the contact on the roller's front, its top or its underside
                 s2 = s.copy()
-                s2[:, CONTACT] = np.clip(phi + shift, -task.tool.arc_rad, task.tool.arc_rad)
+                s2[:, CONTACT] = np.clip(phi + shift, *task.tool.arc)
                 out.append(s2)
             continue
         out.append(s)

@@ -56,10 +56,10 @@ PARAMS = ("roll", "contact", "tilt_x", "tilt_y", "offset_x", "offset_y", "offset
 ROLL, CONTACT, TILT_X, TILT_Y, OFFSET_X, OFFSET_Y, OFFSET_Z = range(7)
 N_PARAMS = len(PARAMS)
 FACE_FRACTION = 0.5  # a sponge's contact stays within this fraction of its radius from the centre
+FELT_EDGE_M = 0.015  # [m] a roller's contact stays this far inside the felt's edges
 DEFAULT_STANDOFF_TOLERANCE = 0.03  # [m] the spray gun's stand-off may vary this much
 MAX_TOLERANCE_DEG = 30.0  # the macro-language's `tilt=` (CONTRACT.md section 4): 0 to 30 degrees
 DEFAULT_TILT_DEG = {"roller": 5.0, "sponge": 10.0, "spray": 15.0}  # a tool's default unless it says `tilt_deg`
-DEFAULT_ARC_DEG = 110.0  # |phi| at most this on a roller unless the tool says `contact_arc_deg`
 
 
 @dataclass(frozen=True)
@@ -133,8 +133,9 @@ def default_tilt_deg(cell: Cell, tool: str) -> float:
 class ToolContact:
     """The contact frames a tool offers, pressed in by `depth_m`, in the robot base frame.
 
-    A roller's contact can lie anywhere on its circumference within `arc_rad` of the
-    nominal contact (the frame turned by phi about the roller's axis, y); other tools
+    A roller's contact can lie anywhere on its circumference inside its usable arc
+    `arc` = (lower, upper) about the nominal contact (`twin.cell.Tool.contact_arc_rad`, from
+    the machine's hood, duct and wax unit) (the frame turned by phi about the roller's axis, y); other tools
     have one contact frame.
     """
 
@@ -143,13 +144,18 @@ class ToolContact:
     T_base_contact: np.ndarray  # nominal, unpressed (cell.T_base_contact)
     radius_m: float
     depth_m: float
-    arc_rad: float
+    arc: tuple[float, float]
     width_m: float
     standoff_tolerance_m: float = 0.0
 
     @property
     def is_roller(self) -> bool:
         return self.kind == "roller"
+
+    @property
+    def arc_rad(self) -> float:
+        """[rad] the larger of the usable arc's two sides (0 for tools other than rollers)."""
+        return float(max(-self.arc[0], self.arc[1]))
 
     @property
     def axis(self) -> np.ndarray:
@@ -186,14 +192,14 @@ def tool_contact(cell: Cell, tool: str, depth_m: float) -> ToolContact:
     radius = t.radius_mm / 1000.0
     if t.kind == "roller" and depth_m >= radius:
         raise StepError(-1, "pressing depth [mm]", round(depth_m * 1000, 3), f"less than the radius {t.radius_mm} mm")
-    arc = np.radians(float(t.params.get("contact_arc_deg", DEFAULT_ARC_DEG))) if t.kind == "roller" else 0.0
+    arc = t.contact_arc_rad() if t.kind == "roller" else (0.0, 0.0)
     return ToolContact(
         name=tool,
         kind=t.kind,
         T_base_contact=cell.T_base_contact(tool),
         radius_m=radius,
         depth_m=float(depth_m),
-        arc_rad=float(arc),
+        arc=arc,
         width_m=float(t.params.get("width_mm", 2.0 * t.radius_mm)) / 1000.0,
         standoff_tolerance_m=float(t.params.get("standoff_tolerance", DEFAULT_STANDOFF_TOLERANCE))
         if t.kind == "spray" else 0.0,
@@ -328,7 +334,11 @@ def path_task(
         roll_choices: Sequence[float] = (0.0, np.pi)  # a roller is symmetric about its middle
         if method == "paper":
             free[CONTACT] = True
-            lower[CONTACT], upper[CONTACT] = -tool.arc_rad, tool.arc_rad
+            lower[CONTACT], upper[CONTACT] = tool.arc
+            across = max(tool.width_m / 2.0 - FELT_EDGE_M, 0.0)
+            if across > 0.0:  # the contact may slide along the felt's width, away from its edges
+                free[OFFSET_Y] = True
+                lower[OFFSET_Y], upper[OFFSET_Y] = -across, across
     else:
         roll_choices = tuple(np.linspace(-np.pi, np.pi, 12, endpoint=False))
         if method != "dls":

@@ -50,20 +50,22 @@ def minimal_roll(R_shoe_tool: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(step)])
 
 
-def contact_angles(R_shoe_tool: np.ndarray, arc_rad: float) -> np.ndarray:
-    """(N,) contact angles phi on the roller (paper section 8, step 1), within +-arc_rad.
+def contact_angles(R_shoe_tool: np.ndarray, arc_rad: float | tuple[float, float]) -> np.ndarray:
+    """(N,) contact angles phi on the roller (paper section 8, step 1), within the usable arc.
 
     phi follows the path frame's turn about the roller axis (the tool's y), so the shoe
-    keeps its orientation; the range is centred on the nominal contact, and where the
-    path turns further than the arc allows the rest is left to the shoe.
+    keeps its orientation; the range is centred on the middle of the arc (`arc_rad`: +-a,
+    or (lower, upper)), and where the path turns further than the arc allows the rest is
+    left to the shoe.
     """
+    lo, hi = (-arc_rad, arc_rad) if np.isscalar(arc_rad) else arc_rad  # type: ignore[misc]
     R = np.asarray(R_shoe_tool)
     if len(R) < 2:
-        return np.zeros(len(R))
+        return np.full(len(R), float(np.clip(0.0, lo, hi)))
     step = y_angle(np.swapaxes(R[:-1], 1, 2) @ R[1:])
     phi = np.concatenate([[0.0], np.cumsum(step)])
-    phi -= 0.5 * (phi.max() + phi.min())
-    return np.clip(phi, -arc_rad, arc_rad)
+    phi -= 0.5 * (phi.max() + phi.min()) - float(np.clip(0.0, lo, hi))
+    return np.clip(phi, lo, hi)
 
 
 def virtual_targets(T_base_shoe: np.ndarray, T_base_tcp_nominal: np.ndarray) -> np.ndarray:
