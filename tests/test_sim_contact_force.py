@@ -5,8 +5,9 @@ a felt whose true radius is worn 2 mm below what the cell believes, and on the s
 point it reaches, the floor's contact depth and the PLC's force (the drive FMU's for the felt,
 the foam's spring for the sponge) must be the felt's compliance times the depth that an
 independent oracle measures: the shoe's mesh carried by the independent forward kinematics
-(`tests.fk_oracle`) to the sim's joints, its surface samples' signed distance (trimesh) inside
-a finely faceted cylinder of the felt at its true radius, or of the sponge's foam disc (40 mm).
+(`tests.fk_oracle`) to the sim's joints, and how far inside a finely faceted cylinder of the felt
+at its true radius its surface samples lie from the felt's round face (trimesh's containment and
+closest points), or inside the sponge's foam disc of 40 mm (trimesh's signed distance).
 """
 
 from __future__ import annotations
@@ -107,7 +108,15 @@ def oracle_depth_mm(tool: str, solid: trimesh.Trimesh, q: np.ndarray, samples: n
     v = near - g["centre"]
     rank = np.linalg.norm(v - np.outer(v @ axis, axis), axis=1) if g["kind"] == "roller" else v @ axis
     near = near[np.argsort(rank)[:300]]
-    return 1000.0 * max(float(trimesh.proximity.signed_distance(solid, near).max()), 0.0)
+    if g["kind"] != "roller":
+        return 1000.0 * max(float(trimesh.proximity.signed_distance(solid, near).max()), 0.0)
+    # the felt is pressed radially: how far inside the solid a sample lies from its round face (not its ends)
+    inside = near[solid.contains(near)]
+    if not len(inside):
+        return 0.0
+    side = np.abs(solid.face_normals @ axis) < 0.5
+    tube = trimesh.Trimesh(solid.vertices, solid.faces[side], process=False)
+    return 1000.0 * float(trimesh.proximity.closest_point(tube, inside)[1].max())
 
 
 async def _run(cell: Cell, robot: Robot, physics: PlantPhysics, modules: Path, module: str, tool: str,
