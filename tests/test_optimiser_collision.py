@@ -68,7 +68,7 @@ def test_distance_gradients_batched_pinocchio_and_finite_differences_agree(model
     contacts = [c for c in model.contacts_within(poses, np.arange(len(model.pairs)), 0.08) if c.distance > 0.002]
     assert len(contacts) >= 5
     G = model.gradients(frames, contacts)
-    h = 1e-6
+    h = 1e-4  # fcl's GJK is good to ~1e-6 m: a step of 1e-6 rad turns that into O(1) noise (cylinder against a box)
     for c, g in zip(contacts[:8], G[:8], strict=False):
         np.testing.assert_allclose(g, model.distance_gradient(Q[c.point], c), atol=1e-12)
         fd = []
