@@ -45,7 +45,8 @@ def _rod_limit(theta_e: float, r_e: float, rod: float, rho: float, gap: float) -
 def test_the_contact_angle_turns_the_frame_as_the_optimiser_does() -> None:
     # the sign convention: ToolContact.frames turns the nominal contact frame about the roller's axis
     tool = load_cell().tool("soft-brush")
-    tc = ToolContact("soft-brush", "roller", tool.T_machine_contact(), R, 0.0, np.pi, WIDTH)
+    tc = ToolContact(name="soft-brush", kind="roller", T_base_contact=tool.T_machine_contact(), radius_m=R,
+                     depth_m=0.0, arc=(-np.pi, np.pi), width_m=WIDTH)
     phi = np.radians([-120.0, -90.0, -30.0, 0.0, 45.0, 90.0, 150.0])
     z = tc.frames(phi)[:, :3, 2]
     np.testing.assert_allclose(contact_direction_at(tool.axis, tool.contact_direction(), phi), z, atol=1e-12)
