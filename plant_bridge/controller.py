@@ -318,6 +318,8 @@ class Controller:
                 tool = self.cell.tools.get(str(args.get("tool")))
                 if tool is not None and tool.kind == "roller":
                     args["radius_mm"] = tool.radius_mm  # the calibrated TCP now: the robot follows it
+                # the shoe it holds: a simulated plant presses its mesh into the tools (a real robot ignores it)
+                args["shoe"] = {"model": shoe.model, "size_eu": shoe.size_eu, "side": shoe.side, "mesh": shoe.mesh}
                 module = str(args.get("module"))
                 if module not in self.uploaded:
                     text = shoe.modules.get(module)

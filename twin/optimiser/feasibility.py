@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from twin.contact_depth import DEFAULT_SPONGE_THICKNESS_MM, ToolSurface, sponge_depths
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
@@ -36,6 +37,7 @@ __all__ = [
     "unreachable",
     "felt_violation",
     "felt_fails",
+    "sponge_violation",
     "only_the_felt_binds",
 ]
 
@@ -57,6 +59,11 @@ _SUGGEST = {
 _SUGGEST_FELT = ("the shoe's surface there curves more tightly than the pressed felt: lower the step's force "
                  "(the pressing depth is force / compliance), allow an orientation tolerance (tilt=) so the felt can "
                  "follow the shoe, or turn the template's yaw so the felt's axis runs along the shoe's curvature")
+
+
+_SUGGEST_FOAM = ("the flat face meets the shoe beside the target (a concave waist, a curved toe): allow a larger "
+                 "orientation tolerance (tilt=) so the face can follow the shoe, or move the template where the "
+                 "shoe is convex")
 
 
 @dataclass(frozen=True)
@@ -200,12 +207,17 @@ def evaluate_path(
         felt = felt_violation(task, depths, surface)
         if felt is not None:
             v.append(felt)
+    elif surface is not None and task.tool.kind == "sponge" and task.tool.depth_m > 0.0:
+        depths = sponge_depths(surface, _sponge_surface(task), st.T_flange @ np.linalg.inv(task.T_shoe_flange)[None])
+        foam = sponge_violation(task, depths)
+        if foam is not None:
+            v.append(foam)
     v.sort(key=lambda x: x.point)
     v = [replace(x, fight=_fight(robot, task, st, gains, x.point, collision)) for x in v]
     travel = float(np.abs(np.diff(q, axis=0)).sum()) if len(q) > 1 else 0.0
     i_m = int(np.argmin(st.manip))
     return Evaluation(tuple(v), travel, float(min_clear), nearest, float(robot.manipulability(q[i_m])), missing,
-                      close_pts, depths if surface is not None and task.tool.is_roller else None)
+                      close_pts, depths if surface is not None and task.tool.kind in ("roller", "sponge") else None)
 
 
 def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
@@ -217,6 +229,29 @@ def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
     tilts = bool(task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_Y])
     return bool(evaluation.violations) and not tilts and all(
         v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
+
+
+def _sponge_surface(task: PathTask) -> ToolSurface:
+    """The sponge's face as the twin measures it: the nominal contact, its normal, radius, 40 mm of foam."""
+    T = task.tool.T_base_contact
+    return ToolSurface(task.tool.name, "sponge", T[:3, 3].copy(), T[:3, 2].copy(), task.tool.radius_m,
+                       DEFAULT_SPONGE_THICKNESS_MM / 1000.0)
+
+
+def sponge_violation(task: PathTask, depths: np.ndarray) -> Violation | None:
+    """The first point where the shoe lies more than 1 mm deeper in the sponge's foam than it is pressed."""
+    tool = task.tool
+    allowed = tool.depth_m + DEPTH_SLACK_M
+    bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) > allowed)
+    if len(bad) == 0:
+        return None
+    i = int(bad[0])
+    worst = int(bad[np.argmax(depths[bad])])
+    return Violation(i, "collision", f"the shoe lies {depths[i] * 1000:.2f} mm deep in the sponge's face, "
+                                     f"{(depths[i] - allowed) * 1000:.2f} mm deeper than the pressing depth "
+                                     f"{tool.depth_m * 1000:.2f} mm + {DEPTH_SLACK_M * 1000:.0f} mm allows "
+                                     f"({len(bad)} of {len(depths)} points too deep, the deepest "
+                                     f"{depths[worst] * 1000:.2f} mm at point {worst + 1})", suggestion=_SUGGEST_FOAM)
 
 
 def felt_fails(evaluation: Evaluation) -> bool:

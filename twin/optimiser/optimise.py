@@ -85,7 +85,7 @@ class PathOptimiser:
         self.kin = BatchKinematics(robot)
         self.gains = gains or Gains()
         self.collision = collision
-        self.solver = Solver(self.kin, self.gains, collision)
+        self.solver = Solver(self.kin, self.gains, collision, surface)
 
     def _pairs(self, task: PathTask) -> np.ndarray:
         if self.collision is None:

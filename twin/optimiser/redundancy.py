@@ -43,8 +43,10 @@ import numpy as np
 import scipy.linalg
 
 from twin.optimiser.collision import CollisionModel, Contact, DistanceMemory
+from twin.optimiser.felt_term import FeltState, FeltTerm
 from twin.optimiser.kinematics import BatchKinematics, ChainFrames
-from twin.optimiser.tasks import TILT_X, TILT_Y, PathTask
+from twin.optimiser.penetration import ShoeSurface
+from twin.optimiser.tasks import OFFSET_X, OFFSET_Y, TILT_X, TILT_Y, PathTask
 
 __all__ = ["Gains", "PathState", "Solver", "within_cone"]
 
@@ -63,6 +65,7 @@ class Gains:
     k_obstacle: float = 20.0
     k_orientation: float = 0.5  # eq. 6
     k_motion: float = 1.0  # section 8: joint motion between neighbours
+    k_felt: float = 20.0  # the shoe no deeper in a roller's felt than pressed (`twin.optimiser.felt_term`)
     max_iterations: int = 25
     tolerance: float = 0.01  # relative decrease of the cost that ends the iteration
     tolerance_met: float = 0.05  # the same once the hard constraints hold (only the margins improve)
@@ -88,6 +91,7 @@ class PathState:
     contact_grads: list[np.ndarray]
     cost: float
     parts: dict[str, float]
+    felt: FeltState | None = None  # the felt-depth criterion's state (a roller with free tilts or offset)
 
 
 def within_cone(task: PathTask, s: np.ndarray) -> None:
@@ -118,10 +122,14 @@ def _quadratic(Hd: np.ndarray, Ho: np.ndarray, x: np.ndarray) -> float:
 class Solver:
     """Resolves the redundancy of one path; one per worker thread (it owns the collision model)."""
 
-    def __init__(self, kin: BatchKinematics, gains: Gains, collision: CollisionModel | None) -> None:
+    def __init__(
+        self, kin: BatchKinematics, gains: Gains, collision: CollisionModel | None, surface: ShoeSurface | None = None
+    ) -> None:
         self.kin = kin
         self.gains = gains
         self.collision = collision
+        self.surface = surface
+        self.felt: FeltTerm | None = None
         self.memory = DistanceMemory()
         self.obstacle_index: np.ndarray | None = None
 
@@ -167,8 +175,11 @@ class Solver:
             found = self.collision.contacts_within(poses, pairs, g.clearance_active, self.memory)
             grads = list(self.collision.gradients(sub, found))
             contacts = [replace(c, point=int(idx[c.point])) for c in found]
+        felt = self.felt.measure(task, T_f @ np.linalg.inv(task.T_shoe_flange)[None]) if self.felt else None
         parts = self._cost_parts(task, s, q, manip, contacts)
-        st = PathState(s, q, T_f, C, frames, A, manip, manip_grad, contacts, grads, sum(parts.values()), parts)
+        if felt is not None:
+            parts["felt"] = 0.5 * g.k_felt * float(np.sum(felt.rho**2))
+        st = PathState(s, q, T_f, C, frames, A, manip, manip_grad, contacts, grads, sum(parts.values()), parts, felt)
         if with_basis:
             basis = self.basis(task, st)
             if basis is None:
@@ -246,6 +257,15 @@ class Solver:
             row = -(dg @ A[c.point]) / g.clearance_active
             Hd[c.point] += g.k_obstacle * np.outer(row, row)
             grad[c.point] += g.k_obstacle * rho * row
+        # the felt's depth: the shoe's deepest point pushed back out of the felt
+        if st.felt is not None and np.any(st.felt.rho > 0.0):
+            act = st.felt.rho > 0.0
+            Xi = task.twists(st.s[act], st.T_flange[act], st.C[act])[:, :, task.free]
+            row = np.zeros((n, r))
+            sub = FeltState(st.felt.rho[act], st.felt.point[act], st.felt.radial[act])
+            row[act] = FeltTerm.rows(sub, Xi, st.T_flange[act, :3, 3])
+            Hd += g.k_felt * np.einsum("ni,nj->nij", row, row)
+            grad += g.k_felt * st.felt.rho[:, None] * row
         # orientation (eq. 6): the free tilt columns
         cols = np.flatnonzero(task.free)
         for j, col in enumerate(cols):
@@ -291,6 +311,10 @@ class Solver:
         """
         g = self.gains
         self.memory = DistanceMemory()  # distances of this path only
+        shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
+        pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
+        self.felt = (FeltTerm(task, self.surface.vertices, self.surface.tree)
+                     if self.surface is not None and pressed and shifts else None)
         n = len(task)
         if n > g.obstacle_points:
             idx = np.round(np.linspace(0, n - 1, g.obstacle_points)).astype(int)
