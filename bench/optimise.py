@@ -1,6 +1,7 @@
 """The trajectory optimiser in one run: the paper's method against fixed TCP and plain DLS.
 
     python bench/optimise.py [--sizes 36,42,47] [--side right] [--repeat 3] [--dense 300] [--json] [--quick] [--check]
+        [--grid-sizes 42] [--grid-sides right,left] [--grid-methods paper,fixed-tcp,dls] [--no-grid]
 
 Over every path of the `classic-gloss` plan (cream toe/vamp/quarter with the sponge, brush
 toe/vamp with the hard felt at 40 N, spray every template, polish the toe with the soft
@@ -17,6 +18,13 @@ method finds feasible, so the figures compare like with like), the feasible path
 joint travel of the toe paths on the felt rollers with the variable TCP as a fraction of
 the fixed TCP's. `--dense N` also times the size-42 toe on the hard felt resampled to N
 points (the aim: 300 points in under 50 ms).
+
+Then the feasibility grid: every plan of the library (`config/plans/`) on every shoe model
+of the cell, at each of `--grid-sizes` and `--grid-sides`, by each of `--grid-methods`, each
+shoe through `twin.optimiser.optimise_paths` (the collision model and the shoe surface built
+as the service builds them, each step's tolerance from the plan). A cell of the grid is
+feasible paths / paths of one plan on one model by one method, summed over sizes and sides.
+The aim: the paper's method finds every path of the library feasible (fixed TCP beside it).
 """
 
 from __future__ import annotations
@@ -39,14 +47,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a ch
 
 from bench.aims import Figure, add_flags, finish  # noqa: E402
 from plant_bridge.commands.optimise import steps_from_plan  # noqa: E402
-from twin.cell import load_cell  # noqa: E402
+from plant_bridge.plans import PlanContext, PlanLibrary  # noqa: E402
+from twin.cell import Cell, load_cell  # noqa: E402
 from twin.optimiser.collision import CollisionModel  # noqa: E402
 from twin.optimiser.optimise import PathOptimiser  # noqa: E402
+from twin.optimiser.program import optimise_paths  # noqa: E402
 from twin.optimiser.tasks import METHODS, default_tilt_deg, path_task, pressing_depth_m, tool_contact  # noqa: E402
 from twin.paths import ProjectedPath  # noqa: E402
-from twin.robot import load_robot  # noqa: E402
+from twin.robot import Robot, load_robot  # noqa: E402
 from twin.shoes import shoe_mesh  # noqa: E402
-from twin.taught import HOME_SEED  # noqa: E402
+from twin.taught import HOME_SEED, TaughtPositions  # noqa: E402
 
 
 def resample(path: ProjectedPath, n: int) -> ProjectedPath:
@@ -145,6 +155,89 @@ def run(sizes: list[float], side: str, repeat: int, dense: int) -> dict[str, Any
     return out
 
 
+def grid(cell: Cell, robot: Robot, sizes: list[float], sides: list[str], methods: list[str]) -> dict[str, Any]:
+    """The feasibility grid: every library plan x every shoe model x each method, over sizes and sides.
+
+    Each shoe goes through `optimise_paths` as the service's planning pool sends it: the
+    steps and their tolerances from `steps_from_plan`, the joints seeded at the taught home.
+    A plan the compiler refuses on a model is kept with its reason ("refused")."""
+    plans = PlanLibrary.load(cell, PlanContext.from_cell(cell), strict=False).names()
+    models = list(cell.shoe_models)
+    q_home = TaughtPositions(cell, robot).q_home  # plant_bridge.planning_pool seeds every shoe here
+    rows: list[dict[str, Any]] = []
+    refused: list[dict[str, Any]] = []
+    w0 = time.perf_counter()
+    for model in models:
+        for size in sizes:
+            for side in sides:
+                w1 = time.perf_counter()
+                mesh = shoe_mesh(cell, model, size, side)
+                for plan in plans:
+                    try:
+                        steps, _ = steps_from_plan(cell, plan, model, size, side, None)
+                    except Exception as e:  # noqa: BLE001 -- a refusal is a result of the grid, kept with its reason
+                        refused.append({"plan": plan, "model": model, "size": size, "side": side,
+                                        "reason": f"{type(e).__name__}: {e}"})
+                        continue
+                    for method in methods:
+                        program = optimise_paths(cell, robot, model, size, side, steps, None, q_home, method,
+                                                 mesh=mesh)
+                        rows += [{"plan": plan, "model": model, "size": size, "side": side, "method": method,
+                                  "step": r.step, "tool": r.tool, "path": r.path, "feasible": r.feasible,
+                                  "reason": r.reason} for r in program.paths.values()]
+                print(f"grid: {model} {size:g} {side} done in {time.perf_counter() - w1:.0f} s", file=sys.stderr,
+                      flush=True)
+    cells = []
+    for plan in plans:
+        for model in models:
+            gone = any(r["plan"] == plan and r["model"] == model for r in refused)
+            for method in methods:
+                mine = [r for r in rows if r["plan"] == plan and r["model"] == model and r["method"] == method]
+                cells.append({"plan": plan, "model": model, "method": method, "refused": gone,
+                              "feasible": sum(r["feasible"] for r in mine), "paths": len(mine)})
+    totals = {m: {"feasible": sum(c["feasible"] for c in cells if c["method"] == m),
+                  "paths": sum(c["paths"] for c in cells if c["method"] == m)} for m in methods}
+    return {"plans": plans, "models": models, "methods": methods, "sizes": sizes, "sides": sides,
+            "wall_s": time.perf_counter() - w0, "cells": cells, "totals": totals, "refused": refused, "paths": rows}
+
+
+def _grid_text(g: dict[str, Any]) -> list[str]:
+    methods, models = g["methods"], g["models"]
+    cell = {(c["plan"], c["model"], c["method"]): c for c in g["cells"]}
+    width = max(9, *(len(m) for m in methods))
+    block = " ".join(f"{m:>{width}s}" for m in methods)
+    pw = max(13, *(len(p) for p in g["plans"]))
+    lines = [f"feasibility grid: feasible paths / paths, sizes {', '.join(f'{s:g}' for s in g['sizes'])}, "
+             f"sides {', '.join(g['sides'])} (optimise_paths, as the service; {g['wall_s']:.0f} s wall)", ""]
+    lines.append(" " * pw + " | " + " | ".join(f"{m:^{len(block)}s}" for m in models))
+    lines.append(" " * pw + " | " + " | ".join(block for _ in models))
+    fmt = lambda c: "refused" if c["refused"] else f"{c['feasible']}/{c['paths']}"  # noqa: E731
+    for plan in g["plans"]:
+        lines.append(f"{plan:{pw}s} | " + " | ".join(
+            " ".join(f"{fmt(cell[(plan, mo, me)]):>{width}s}" for me in methods) for mo in models))
+    per_model = " | ".join(" ".join(
+        f"{sum(c['feasible'] for c in g['cells'] if c['model'] == mo and c['method'] == me)}/"
+        f"{sum(c['paths'] for c in g['cells'] if c['model'] == mo and c['method'] == me)}".rjust(width)
+        for me in methods) for mo in models)
+    lines.append(f"{'all':{pw}s} | {per_model}")
+    lines.append("library: " + ", ".join(f"{m} {t['feasible']}/{t['paths']}" for m, t in g["totals"].items()))
+    for r in g["refused"]:
+        lines.append(f"  refused: {r['plan']} on {r['model']} {r['size']:g} {r['side']}: {r['reason']}")
+    if "paper" in methods:
+        lines.append("")
+        lines.append("paper's infeasible paths in the grid (the reason up to its first ';'):")
+        groups: dict[tuple[Any, ...], list[str]] = {}
+        for r in g["paths"]:
+            if r["method"] == "paper" and not r["feasible"]:
+                why = (r["reason"] or "").split(";")[0]
+                why = why.split(": ", 1)[1] if why.startswith(f"{r['path']} on ") else why
+                k = (r["model"], r["size"], r["side"], r["step"], r["tool"], r["path"], why)
+                groups.setdefault(k, []).append(r["plan"])
+        for (mo, size, side, step, tool, path, why), plans in groups.items():
+            lines.append(f"  {mo} {size:g} {side[0].upper()} {step} {path} on {tool} ({', '.join(plans)}): {why}")
+    return lines
+
+
 def _text(res: dict[str, Any]) -> str:
     lines = [f"classic-gloss on oxford {', '.join(f'{s:g}' for s in res['sizes'])} ({res['side']}); "
              f"CPU time, best of {res['repeat']}; per-shoe set-up {1000 * np.mean(res['setup_cpu_s']):.0f} ms "
@@ -179,6 +272,9 @@ def _text(res: dict[str, Any]) -> str:
     for r in res["paths"]:
         if not r["feasible"] and r["method"] == "paper":
             lines.append(f"  size {r['size']:g} {r['reason']}")
+    if "grid" in res:
+        lines.append("")
+        lines += _grid_text(res["grid"])
     return "\n".join(lines)
 
 
@@ -189,12 +285,27 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dense", type=int, default=300, help="also time the toe resampled to this many points (0: no)")
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--quick", action="store_true", help="size 42 only, best of 1")
+    ap.add_argument("--grid-sizes", default="42", help="the feasibility grid's sizes")
+    ap.add_argument("--grid-sides", default="right,left", help="the feasibility grid's sides")
+    ap.add_argument("--grid-methods", default=",".join(METHODS), help="the feasibility grid's methods")
+    ap.add_argument("--no-grid", action="store_true", help="skip the feasibility grid")
+    ap.add_argument("--quick", action="store_true", help="size 42 only, best of 1; the grid at size 42")
     add_flags(ap)
     a = ap.parse_args()
     if a.quick:
-        a.sizes, a.repeat = "42", 1
+        a.sizes, a.repeat, a.grid_sizes = "42", 1, "42"
+    sides = [s for s in a.grid_sides.split(",") if s]
+    methods = [m for m in a.grid_methods.split(",") if m]
+    for s in sides:
+        if s not in ("left", "right"):
+            ap.error(f"--grid-sides: {s!r} is not left or right")
+    for m in methods:
+        if m not in METHODS:
+            ap.error(f"--grid-methods: {m!r} is not one of {', '.join(METHODS)}")
     res = run([float(s) for s in a.sizes.split(",")], a.side, max(1, a.repeat), a.dense)
+    if not a.no_grid:
+        cell = load_cell()
+        res["grid"] = grid(cell, load_robot(cell), [float(s) for s in a.grid_sizes.split(",")], sides, methods)
     print(json.dumps(res, indent=1, default=float) if a.json else _text(res))
     finish(figures(res), a)
     return 0
@@ -206,7 +317,8 @@ def _count(feasible: str) -> float:
 
 def figures(res: dict[str, Any]) -> list[Figure]:
     """Issue 4's aims: the variable TCP's toe travel at most 0.7 of the fixed TCP's; a 300-point path
-    in under 50 ms; and the paper's method finds at least as many paths as its baselines."""
+    in under 50 ms; and the paper's method finds at least as many paths as its baselines. Issue 14's:
+    the paper's method finds every path of the library's grid feasible (the fixed TCP's fraction beside it)."""
     m = res["methods"]
     out = [Figure("optimise", "feasible paths, paper's method", _count(m["paper"]["feasible"]), "paths", ">=",
                   _count(m["fixed-tcp"]["feasible"]), _count(m["fixed-tcp"]["feasible"]), "fixed TCP"),
@@ -218,7 +330,17 @@ def figures(res: dict[str, Any]) -> list[Figure]:
     for r in res.get("dense", []):
         out.append(Figure("optimise", f"{r['points']}-point toe on {r['tool']}", r["cpu_ms"], "ms CPU", "<", 50.0,
                           1000.0 * r["points"] / m["dls"]["points_per_s"], "plain DLS at its points/s"))
+    g = res.get("grid")
+    if g and "paper" in g["methods"]:
+        out.append(Figure("optimise", "library feasible, paper's method", _fraction(g, "paper"), "of paths", ">=", 1.0,
+                          _fraction(g, "fixed-tcp") if "fixed-tcp" in g["methods"] else None, "fixed TCP"))
     return out
+
+
+def _fraction(g: dict[str, Any], method: str) -> float:
+    """Feasible / all paths of the grid by one method; NaN (an aim missed) if a plan was refused or none ran."""
+    t = g["totals"][method]
+    return t["feasible"] / t["paths"] if t["paths"] and not g["refused"] else float("nan")
 
 
 if __name__ == "__main__":
