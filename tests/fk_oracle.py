@@ -324,7 +324,7 @@ def _contact_breaches(at: str, g: dict[str, Any], depth: float, p: np.ndarray, n
     else:
         if lateral > POSITION_TOL_M:
             out.append(f"{at}: {lateral * 1e3:.3f} mm off the gun's axis")
-        if abs(along - g["standoff"]) > g["standoff_tolerance"] + 1e-9:
+        if abs(along - g["standoff"]) > g["standoff_tolerance"] + 1e-6:  # 1 um: the kinematics round trip
             out.append(f"{at}: {along * 1e3:.1f} mm in front of the nozzle, stand-off {g['standoff'] * 1e3:.0f} "
                        f"+- {g['standoff_tolerance'] * 1e3:.0f} mm")
         towards_shoe = g["axis"]

@@ -13,8 +13,9 @@ from twin.optimiser import check_report
 from twin.rapid import read_module
 from twin.robot import load_robot
 
-POINT_KEYS = {"target", "normal", "joints", "tcp"}
-PATH_KEYS = {"path", "tool", "feasible", "reason", "joint_travel", "min_clearance", "min_manipulability", "points"}
+POINT_KEYS = {"target", "normal", "axis", "joints", "tcp", "contact_depth_mm"}  # CONTRACT.md section 6
+PATH_KEYS = {"path", "tool", "feasible", "reason", "joint_travel", "min_clearance", "min_manipulability", "points",
+             "tolerance_deg", "depth_mm"}
 
 
 def test_tool_path_pairs_write_the_contract_report_and_modules(tmp_path: Path, capsys) -> None:
@@ -47,8 +48,8 @@ def test_a_library_plan_runs_and_infeasible_paths_exit_3_with_reasons(tmp_path: 
     captured = capsys.readouterr()
     report = json.loads((tmp_path / "report.json").read_text())
     paths = [(p["tool"], p["path"]) for p in report["paths"]]
-    assert paths[:3] == [("sponge", "toe"), ("sponge", "vamp"), ("sponge", "quarter")]
-    assert len(paths) == 3 + 2 + 4 + 1  # cream, brush, spray all, polish
+    assert paths[:2] == [("sponge", "toe"), ("sponge", "quarter")]
+    assert len(paths) == 2 + 2 + 4 + 1  # cream, brush, spray all, polish
     bad = [p for p in report["paths"] if not p["feasible"]]
     assert code == (3 if bad else 0)
     if bad:

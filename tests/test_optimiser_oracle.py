@@ -19,6 +19,7 @@ import pytest
 from tests.fk_oracle import fk, program_breaches, rot, surface_samples
 from twin.cell import Cell, load_cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
+from twin.optimiser.tasks import default_tilt_deg
 from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
@@ -61,9 +62,13 @@ def test_the_oracle_has_abbs_zero_pose_and_signs() -> None:
 
 
 def _steps(paths: dict) -> list[StepSpec]:  # noqa: ANN401 - ProjectedPath by name
-    return [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"], paths["vamp"])),
-            StepSpec(1, "cream", "sponge", None, (paths["toe"], paths["heel"])),
-            StepSpec(2, "spray", "spray-gun", None, (paths["toe"], paths["quarter"], paths["vamp"])),
+    tilt = {t: default_tilt_deg(load_cell(), t) for t in ("hard-brush", "sponge", "spray-gun")}  # the tools' defaults
+    return [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"], paths["vamp"]),
+                     orientation_tolerance_deg=tilt["hard-brush"]),
+            StepSpec(1, "cream", "sponge", None, (paths["toe"], paths["heel"]),
+                     orientation_tolerance_deg=tilt["sponge"]),
+            StepSpec(2, "spray", "spray-gun", None, (paths["toe"], paths["quarter"], paths["vamp"]),
+                     orientation_tolerance_deg=tilt["spray-gun"]),
             StepSpec(3, "polish", "soft-brush", 25.0, (paths["toe"],), orientation_tolerance_deg=0.5)]
 
 
@@ -78,7 +83,7 @@ def test_a_last_meets_the_oracle_on_every_tool(last_program) -> None:  # noqa: A
     program, steps, mesh = last_program
     feasible = {(r.tool, r.path) for r in program.paths.values() if r.feasible}
     assert {t for t, _ in feasible} == {"hard-brush", "soft-brush", "sponge", "spray-gun"}
-    assert ("spray-gun", "vamp") in feasible  # a tilted template (35 deg) is among them
+    assert ("spray-gun", "vamp") in feasible
     assert program_breaches(program.report, program.modules, steps, mesh) == []
 
 
@@ -113,19 +118,28 @@ def test_the_oracle_finds_what_is_wrong(last_program) -> None:  # noqa: ANN001
     assert len(program_breaches(program.report, program.modules, steps, other)) > 50
 
 
-def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(cell: Cell, robot: Robot) -> None:
-    """CONTRACT.md section 6 on a mesh nobody modelled: `normal` is the mesh's own face normal at `target`,
-    `axis` the template's angles off it (a roller: along it), and the independent kinematics put the tcp on
-    the target and its z within `tolerance_deg` of `axis`."""
+def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(
+    cell: Cell, robot: Robot, tmp_path: Path
+) -> None:
+    """CONTRACT.md section 6 on a mesh nobody modelled (a size-41 last reshaped by smooth 1 mm bumps, in a
+    scanner's frame, registered): `normal` is the mesh's own normal at `target` (its vertex normals
+    interpolated; within 10 degrees of the facet's, which differ by up to 8 at the heel), `axis` the template's
+    angles off it (a roller: along it), and the independent kinematics put the tcp on the target and its z
+    within `tolerance_deg` of `axis`."""
     import trimesh
 
+    from tests.scans import scan_of
+
+    scan = tmp_path / "scan.stl"
+    scan_of(shoe_mesh(cell, "oxford", 41, "right"), seed=7, bumps_mm=1.0, noise_mm=0.0).export(scan)
+    EXAMPLE_MESH = scan  # noqa: N806 - this test's own mesh
     paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH)
     steps = [StepSpec(0, "cream", "sponge", None, (paths["toe"], paths["vamp"]), orientation_tolerance_deg=10.0),
              StepSpec(1, "spray", "spray-gun", None, (paths["vamp"], paths["heel"]), orientation_tolerance_deg=15.0),
              StepSpec(2, "brush", "hard-brush", 30.0, (paths["toe"],), orientation_tolerance_deg=5.0)]
     program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
     mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
-    from tests.fk_oracle import T_flange_shoe, angle_deg, quat_matrix, template_tilt_deg
+    from tests.fk_oracle import T_flange_shoe, angle_deg, quat_matrix, smooth_normals, template_tilt_deg
 
     T_fs = T_flange_shoe()
     checked = 0
@@ -134,10 +148,11 @@ def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(c
         assert p["tolerance_deg"] == pytest.approx(step.orientation_tolerance_deg)
         want_tilt = 0.0 if p["tool"] == "hard-brush" else template_tilt_deg("oxford", p["path"])
         targets = np.asarray([pt["target"] for pt in p["points"]])
-        _closest, _d, tri = trimesh.proximity.closest_point(mesh, targets)
+        _closest, smooth = smooth_normals(mesh, targets)  # the oracle's: trimesh's vertex normals interpolated
+        _c, _d, tri = trimesh.proximity.closest_point(mesh, targets)
         for i, pt in enumerate(p["points"]):
-            face_n = mesh.face_normals[tri[i]]
-            assert angle_deg(pt["normal"], face_n) < 5.0, (p["path"], i)
+            assert angle_deg(pt["normal"], smooth[i]) < 1.0, (p["path"], i)
+            assert angle_deg(pt["normal"], mesh.face_normals[tri[i]]) < 10.0, (p["path"], i)  # the facet it lies on
             assert angle_deg(pt["axis"], -np.asarray(pt["normal"])) == pytest.approx(want_tilt, abs=0.01)
             if not p["feasible"]:
                 continue

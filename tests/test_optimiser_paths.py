@@ -19,6 +19,7 @@ import pytest
 from tests.fk_oracle import program_breaches
 from twin.cell import Cell, load_cell
 from twin.optimiser import StepSpec, check_report, optimise_paths
+from twin.optimiser.tasks import default_tilt_deg
 from twin.paths import ProjectedPath
 from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
@@ -46,8 +47,14 @@ def robot(cell: Cell) -> Robot:
     return load_robot(cell)
 
 
+def _tilt(tool: str) -> float:
+    """The tool's default tilt= (cell.toml), as the service gives a step that does not say one."""
+    return default_tilt_deg(load_cell(), tool)
+
+
 def _steps(paths: dict[str, ProjectedPath], tools: tuple[tuple[str, float | None], ...]) -> list[StepSpec]:
-    return [StepSpec(i, "x", tool, force, tuple(paths.values())) for i, (tool, force) in enumerate(tools)]
+    return [StepSpec(i, "x", tool, force, tuple(paths.values()), orientation_tolerance_deg=_tilt(tool))
+            for i, (tool, force) in enumerate(tools)]
 
 
 def _check_program(program, robot: Robot, steps: list[StepSpec] | None = None, mesh=None) -> None:  # noqa: ANN001
@@ -99,8 +106,10 @@ def test_a_free_form_mesh_meets_the_contract_and_says_why_not(cell: Cell, robot:
 def test_variable_tcp_saves_joint_travel_on_the_toe(cell: Cell, robot: Robot) -> None:
     for size in (36, 42, 47):
         paths = project_all(cell, "oxford", size, "right", names=["toe"])
-        steps = [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"],)),
-                 StepSpec(1, "polish", "soft-brush", 25.0, (paths["toe"],))]
+        steps = [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"],),
+                          orientation_tolerance_deg=_tilt("hard-brush")),
+                 StepSpec(1, "polish", "soft-brush", 25.0, (paths["toe"],),
+                          orientation_tolerance_deg=_tilt("soft-brush"))]
         paper = optimise_paths(cell, robot, "oxford", size, "right", steps, method="paper")
         fixed = optimise_paths(cell, robot, "oxford", size, "right", steps, method="fixed-tcp")
         for key, r in paper.paths.items():

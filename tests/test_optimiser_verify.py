@@ -10,6 +10,7 @@ import trimesh
 
 from twin.cell import Cell, load_cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths, verify_in_twin
+from twin.optimiser.tasks import default_tilt_deg
 from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
@@ -33,8 +34,10 @@ def mesh(cell: Cell) -> trimesh.Trimesh:
 @pytest.fixture(scope="module")
 def program(cell: Cell, robot: Robot, mesh: trimesh.Trimesh) -> ShoeProgram:
     paths = project_all(cell, "oxford", 40, "right", names=["toe", "vamp"])
-    steps = [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"], paths["vamp"])),
-             StepSpec(1, "spray", "spray-gun", None, (paths["toe"],))]
+    tilt = {t: default_tilt_deg(cell, t) for t in ("hard-brush", "spray-gun")}  # as the service gives each step
+    steps = [StepSpec(0, "brush", "hard-brush", 40.0, (paths["toe"], paths["vamp"]),
+                      orientation_tolerance_deg=tilt["hard-brush"]),
+             StepSpec(1, "spray", "spray-gun", None, (paths["toe"],), orientation_tolerance_deg=tilt["spray-gun"])]
     return optimise_paths(cell, robot, "oxford", 40, "right", steps, mesh=mesh)
 
 

@@ -101,7 +101,7 @@ def test_orders_good_duplicate_and_bad(tmp_path: Path) -> None:
         missing = order("BAD-MISSING")
         del missing["shoe"]
         mes.put("BAD-MISSING", missing)
-        mes.put("BAD-MODEL", order("BAD-MODEL", shoe={"model": "sneaker", "size_eu": 42, "upper": "leather"}))
+        mes.put("BAD-MODEL", order("BAD-MODEL", shoe={"model": "clog", "size_eu": 42, "upper": "leather"}))
         mes.put("BAD-BOTH", order("BAD-BOTH", plan="classic-gloss"))
         mes.put("BAD-UPPER", order("BAD-UPPER", shoe={"model": "oxford", "size_eu": 42, "upper": "suede"}))
         bad_plan_text = TOE_PLAN.replace("speed=500rpm", "speed=950rpm")
@@ -119,7 +119,7 @@ def test_orders_good_duplicate_and_bad(tmp_path: Path) -> None:
         assert "no-such-plan" in reasons["BAD-PLAN"] and "classic-gloss" in reasons["BAD-PLAN"]
         assert "35 to 48" in reasons["BAD-SIZE"]
         assert "shoe" in reasons["BAD-MISSING"]
-        assert "sneaker" in reasons["BAD-MODEL"] and "oxford" in reasons["BAD-MODEL"]
+        assert "clog" in reasons["BAD-MODEL"] and "oxford" in reasons["BAD-MODEL"]
         assert "exactly one" in reasons["BAD-BOTH"]
         assert "suede" in reasons["BAD-UPPER"]
         assert "950" in reasons["BAD-TEXT"] or "speed" in reasons["BAD-TEXT"]

@@ -43,6 +43,7 @@ __all__ = [
 
 POSITION_TOL_M = 0.0005  # the contract's check
 ANGLE_TOL_DEG = 0.05  # [deg] beyond the path's tolerance (the contract's check allows 0.1)
+FELT_SAFETY_M = 0.0001  # [m] the optimiser holds the felt this much inside the twin's 1 mm (its samples are not all)
 
 _SUGGEST = {
     "reach": "the pose is outside the robot's workspace on this tool: change the template's orientation angles "
@@ -267,7 +268,7 @@ def felt_violation(task: PathTask, depths: np.ndarray, surface: ShoeSurface) -> 
     """
     tool = task.tool
     allowed = tool.depth_m + DEPTH_SLACK_M
-    sag = surface.sag_m(tool.radius_m - allowed)
+    sag = surface.sag_m(tool.radius_m - allowed) + FELT_SAFETY_M
     bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) + sag > allowed)
     if len(bad) == 0:
         return None
