@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from twin.contact_depth import DEFAULT_SPONGE_THICKNESS_MM, ToolSurface, sponge_depths
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.penetration import DEPTH_SLACK_M, ShoeSurface, felt_depths
@@ -209,6 +208,8 @@ def evaluate_path(
         if felt is not None:
             v.append(felt)
     elif surface is not None and task.tool.kind == "sponge" and task.tool.depth_m > 0.0:
+        from twin.contact_depth import sponge_depths  # it imports the optimiser's penetration: not at module level
+
         depths = sponge_depths(surface, _sponge_surface(task), st.T_flange @ np.linalg.inv(task.T_shoe_flange)[None])
         foam = sponge_violation(task, depths)
         if foam is not None:
@@ -232,8 +233,11 @@ def only_the_felt_binds(task: PathTask, evaluation: Evaluation) -> bool:
         v.suggestion is _SUGGEST_FELT for v in evaluation.violations)
 
 
-def _sponge_surface(task: PathTask) -> ToolSurface:
-    """The sponge's face as the twin measures it: the nominal contact, its normal, radius, 40 mm of foam."""
+def _sponge_surface(task: PathTask) -> object:
+    """The sponge's face as the twin measures it (`twin.contact_depth.ToolSurface`): the nominal contact, its
+    normal, radius, 40 mm of foam."""
+    from twin.contact_depth import DEFAULT_SPONGE_THICKNESS_MM, ToolSurface
+
     T = task.tool.T_base_contact
     return ToolSurface(task.tool.name, "sponge", T[:3, 3].copy(), T[:3, 2].copy(), task.tool.radius_m,
                        DEFAULT_SPONGE_THICKNESS_MM / 1000.0)
