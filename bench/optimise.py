@@ -3,26 +3,29 @@
     python bench/optimise.py [--sizes 36,42,47] [--side right] [--repeat 3] [--dense 300] [--json] [--quick] [--check]
         [--grid-sizes 42] [--grid-sides right,left] [--grid-methods paper,fixed-tcp,dls] [--no-grid]
 
-Over every path of the `classic-gloss` plan (cream toe/vamp/quarter with the sponge, brush
-toe/vamp with the hard felt at 40 N, spray every template, polish the toe with the soft
-felt at 25 N) on the default last at each size, for
+Over every path of the `classic-gloss` plan (as the library has it; today cream toe/quarter
+with the sponge, brush toe/vamp with the hard felt at 40 N, spray every template, polish the
+toe with the soft felt at 25 N) on the oxford's last at each size, for
 
     (a) paper:     redundancy resolution (eqs. 1-9) with the variable TCP on the rollers,
     (b) fixed-tcp: the same, the rollers touching at their nominal contact only,
     (c) dls:       plain damped least squares along the path, no null-space terms,
 
 it prints points per second (CPU time of one process on one core, BLAS threads off, the
-best of `--repeat` runs of each path, obstacle-distance term on; the per-shoe set-up, the convex hull and the fcl
-objects, is timed apart), joint travel and minimum manipulability (over the paths every
-method finds feasible, so the figures compare like with like), the feasible paths, and the
-joint travel of the toe paths on the felt rollers with the variable TCP as a fraction of
-the fixed TCP's. `--dense N` also times the size-42 toe on the hard felt resampled to N
-points (the aim: 300 points in under 50 ms).
+best of `--repeat` runs of each path, obstacle-distance and felt-depth terms on, the joints
+seeded at the taught home as the service's planning pool does; the per-shoe set-up, the
+mesh, the convex hull, the fcl objects and the surface samples, is timed apart), joint
+travel and minimum manipulability (over the paths every method finds feasible, so the
+figures compare like with like), the feasible paths, and the joint travel of the toe paths
+on the felt rollers with the variable TCP as a fraction of the fixed TCP's. `--dense N` also
+times the size-42 toe on the hard felt resampled to N points (the aim: 300 points in under
+50 ms).
 
 Then the feasibility grid: every plan of the library (`config/plans/`) on every shoe model
 of the cell, at each of `--grid-sizes` and `--grid-sides`, by each of `--grid-methods`, each
-shoe through `twin.optimiser.optimise_paths` (the collision model and the shoe surface built
-as the service builds them, each step's tolerance from the plan). A cell of the grid is
+shoe through `twin.optimiser.optimise_paths` as the service's planning pool calls it (the
+collision model and the shoe surface built there, each step's tolerance from the plan, the
+joints seeded at the taught home). A cell of the grid is
 feasible paths / paths of one plan on one model by one method, summed over sizes and sides.
 The aim: the paper's method finds every path of the library feasible (fixed TCP beside it).
 """
@@ -51,12 +54,13 @@ from plant_bridge.plans import PlanContext, PlanLibrary  # noqa: E402
 from twin.cell import Cell, load_cell  # noqa: E402
 from twin.optimiser.collision import CollisionModel  # noqa: E402
 from twin.optimiser.optimise import PathOptimiser  # noqa: E402
+from twin.optimiser.penetration import ShoeSurface  # noqa: E402
 from twin.optimiser.program import optimise_paths  # noqa: E402
 from twin.optimiser.tasks import METHODS, default_tilt_deg, path_task, pressing_depth_m, tool_contact  # noqa: E402
 from twin.paths import ProjectedPath  # noqa: E402
 from twin.robot import Robot, load_robot  # noqa: E402
 from twin.shoes import shoe_mesh  # noqa: E402
-from twin.taught import HOME_SEED, TaughtPositions  # noqa: E402
+from twin.taught import TaughtPositions  # noqa: E402
 
 
 def resample(path: ProjectedPath, n: int) -> ProjectedPath:
@@ -69,12 +73,18 @@ def resample(path: ProjectedPath, n: int) -> ProjectedPath:
     return ProjectedPath(path.name, p, nn, float(s[-1]) / (n - 1), path.coverage, path.orientation_rpy_deg, path.tools)
 
 
-def timed(optimiser: PathOptimiser, task: Any, method: str, repeat: int) -> tuple[Any, float, float]:
+def service_optimiser(cell: Cell, robot: Robot, model: str, size: float, side: str) -> PathOptimiser:
+    """The optimiser `optimise_paths` builds for one shoe: its collision model and its surface (the felt's depth)."""
+    mesh = shoe_mesh(cell, model, size, side)
+    return PathOptimiser(robot, CollisionModel(cell, robot, mesh), None, ShoeSurface(mesh.vertices, mesh.faces))
+
+
+def timed(optimiser: PathOptimiser, task: Any, method: str, repeat: int, seed: np.ndarray) -> tuple[Any, float, float]:
     """(solution, best CPU seconds, best wall seconds) of `repeat` runs."""
     cpu, wall, sol = [], [], None
     for _ in range(repeat):
         t0, w0 = time.process_time(), time.perf_counter()
-        sol = optimiser.optimise(task, method, HOME_SEED)
+        sol = optimiser.optimise(task, method, seed)
         cpu.append(time.process_time() - t0)
         wall.append(time.perf_counter() - w0)
     return sol, min(cpu), min(wall)
@@ -83,20 +93,20 @@ def timed(optimiser: PathOptimiser, task: Any, method: str, repeat: int) -> tupl
 def run(sizes: list[float], side: str, repeat: int, dense: int) -> dict[str, Any]:
     cell = load_cell()
     robot = load_robot(cell)
+    seed = TaughtPositions(cell, robot).q_home  # where the service's planning pool seeds every shoe
     rows: list[dict[str, Any]] = []
     setup = []
     for size in sizes:
         steps, _ = steps_from_plan(cell, "classic-gloss", "oxford", size, side, None)
         t0 = time.process_time()
-        collision = CollisionModel(cell, robot, shoe_mesh(cell, "oxford", size, side))
+        optimiser = service_optimiser(cell, robot, "oxford", size, side)
         setup.append(time.process_time() - t0)
-        optimiser = PathOptimiser(robot, collision)
         for step in steps:
             contact = tool_contact(cell, step.tool, pressing_depth_m(cell, step.tool, step.force_n))
             for path in step.paths:
                 for method in METHODS:
                     task = path_task(cell, path, contact, method, step.orientation_tolerance_deg)
-                    sol, cpu, wall = timed(optimiser, task, method, repeat)
+                    sol, cpu, wall = timed(optimiser, task, method, repeat, seed)
                     ev = sol.evaluation
                     rows.append({"size": size, "step": step.step, "tool": step.tool, "path": path.name,
                                  "method": method, "points": len(task), "feasible": sol.feasible,
@@ -143,12 +153,12 @@ def run(sizes: list[float], side: str, repeat: int, dense: int) -> dict[str, Any
     if dense:
         paths = steps_from_plan(cell, "classic-gloss", "oxford", 42.0, side, None)[0]
         toe = next(p for s in paths for p in s.paths if p.name == "toe")
-        optimiser = PathOptimiser(robot, CollisionModel(cell, robot, shoe_mesh(cell, "oxford", 42.0, side)))
+        optimiser = service_optimiser(cell, robot, "oxford", 42.0, side)
         dense_rows = []
         for tool, force in (("hard-brush", 40.0), ("soft-brush", 25.0), ("sponge", None), ("spray-gun", None)):
             task = path_task(cell, resample(toe, dense), tool_contact(cell, tool, pressing_depth_m(cell, tool, force)),
                              "paper", default_tilt_deg(cell, tool))
-            sol, cpu, wall = timed(optimiser, task, "paper", repeat)
+            sol, cpu, wall = timed(optimiser, task, "paper", repeat, seed)
             dense_rows.append({"tool": tool, "points": dense, "feasible": sol.feasible, "cpu_ms": 1000 * cpu,
                                "wall_ms": 1000 * wall, "points_per_s": dense / cpu, "iterations": sol.iterations})
         out["dense"] = dense_rows
@@ -241,7 +251,7 @@ def _grid_text(g: dict[str, Any]) -> list[str]:
 def _text(res: dict[str, Any]) -> str:
     lines = [f"classic-gloss on oxford {', '.join(f'{s:g}' for s in res['sizes'])} ({res['side']}); "
              f"CPU time, best of {res['repeat']}; per-shoe set-up {1000 * np.mean(res['setup_cpu_s']):.0f} ms "
-             "(hull, fcl objects), not counted", ""]
+             "(mesh, hull, fcl objects, surface samples), not counted", ""]
     lines.append(f"{'method':10s} {'points/s':>9s} {'pts/s feasible':>15s} {'feasible':>9s} {'ms/path':>8s} "
                  f"{'joint travel*':>14s} {'min manip*':>11s}")
     for m, v in res["methods"].items():
@@ -262,7 +272,8 @@ def _text(res: dict[str, Any]) -> str:
                      f"{r['ratio']:.2f}")
     if "dense" in res:
         lines.append("")
-        lines.append("the size-42 toe resampled, paper's method, obstacle term on (aim: 300 points in under 50 ms)")
+        lines.append("the size-42 toe resampled, paper's method, obstacle and felt-depth terms on "
+                     "(aim: 300 points in under 50 ms)")
         for r in res["dense"]:
             lines.append(f"  {r['tool']:10s} {r['points']} points: {r['cpu_ms']:6.1f} ms CPU ({r['wall_ms']:6.1f} ms "
                          f"wall), {r['points_per_s']:6.0f} points/s, {r['iterations']} iterations, "
