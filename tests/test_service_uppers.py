@@ -1,0 +1,70 @@
+"""Suede and fabric pairs through the running cell: the library's plans for them reach `done`, and the
+simulated PLC's brush force, which follows from how deep the held shoe's mesh actually lies in the felt,
+stays within 2 N of the force the plan asks for (issue 14)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import PREFIX, start_service, stop_service, wait_ready
+from tests.test_service import Mes
+
+pytestmark = pytest.mark.slow
+
+PLAN_FORCE_N = {"suede-refresh": 12.0, "fabric-care": 10.0}  # config/plans: brush soft ... force=
+WINDOW_N = 2.0
+
+
+def _order(order_id: str, model: str, upper: str, plan: str) -> dict:
+    return {"order_id": order_id, "shoe": {"model": model, "size_eu": 41.5, "upper": upper, "colour": "grey"},
+            "pair": True, "plan": plan, "plan_text": None, "mesh": None, "priority": 0}
+
+
+def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Path) -> None:
+    svc = start_service(tmp_path, time_scale=40)  # a pass lasts ~0.1 s of wall time: the PLC publishes it
+    mes = None
+    events: list[tuple[str, str, float]] = []  # (plan, signal, value) of the soft brush, in arrival order
+    lock = threading.Lock()
+    current = {"order": ""}
+    try:
+        mes = Mes(svc.endpoint)
+        wait_ready(svc, mes.session)
+
+        def on_plc(sample) -> None:  # noqa: ANN001
+            key = str(sample.key_expr).rsplit("/", 1)[-1]
+            if key not in ("soft-brush.force_n", "soft-brush.pressing_depth_mm"):
+                return
+            value = json.loads(sample.payload.to_bytes())["value"]
+            with lock:
+                events.append((current["order"], key, float(value)))
+
+        sub = mes.session.declare_subscriber(f"{PREFIX}/io/plc/*", on_plc)
+        for oid, model, upper, plan in (("SUEDE-1", "ankle-boot", "suede", "suede-refresh"),
+                                        ("FABRIC-1", "oxford", "fabric", "fabric-care")):
+            current["order"] = plan
+            mes.put(oid, _order(oid, model, upper, plan))
+            done = mes.wait_state(oid, {"done", "failed", "rejected"}, 240)
+            assert done["state"] == "done", done
+        sub.undeclare()
+    finally:
+        if mes is not None:
+            mes.close()
+        assert stop_service(svc) == 0, svc.log()
+
+    for plan, force in PLAN_FORCE_N.items():
+        mine = [(k, v) for p, k, v in events if p == plan]
+        # a force sample in the felt: the PLC says the shoe is pressed in (depth) and the drive feels it (a
+        # force of 0 is the drive between two passes, published before the next pass's depth arrives)
+        inside, depth = [], 0.0
+        for k, v in mine:
+            if k.endswith("pressing_depth_mm"):
+                depth = v
+            elif depth > 0.5 and v > 0.0:
+                inside.append((v, depth))
+        assert len(inside) >= 5, (plan, len(inside))  # the felt was pressed, and the PLC said so
+        off = [(round(f, 2), round(d, 2)) for f, d in inside if abs(f - force) > WINDOW_N]
+        assert not off, (plan, force, off[:10], len(off), len(inside))
