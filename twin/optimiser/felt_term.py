@@ -48,8 +48,11 @@ class FeltState:
 class FeltTerm:
     """The felt-depth criterion of one roller path on one shoe surface (vertices in the shoe's frame)."""
 
-    def __init__(self, task: PathTask, vertices: np.ndarray, tree: cKDTree | None = None) -> None:
+    def __init__(self, task: PathTask, vertices: np.ndarray, tree: cKDTree | None = None,
+                 points: np.ndarray | None = None) -> None:
+        """`points`, the path's points the term is evaluated on (None: all; the final check sees every one)."""
         tool = task.tool
+        self.points = np.arange(len(task)) if points is None else np.asarray(points, dtype=int)
         self.sponge = tool.kind == "sponge"
         self.radius, self.half = tool.radius_m, tool.width_m / 2.0
         self.allowed = tool.depth_m + MARGIN_M
@@ -60,40 +63,49 @@ class FeltTerm:
         else:  # a vertex deeper than the allowance lies within the chord the felt cuts there, across its width
             depth = self.allowed + 0.01
             reach = float(np.hypot(self.half + 0.01, np.sqrt(max(2.0 * self.radius * depth, 0.0)) + 0.01))
-        near = tree.query_ball_point(task.points, reach)
+        near = tree.query_ball_point(task.points[self.points], reach)
         k = max((len(x) for x in near), default=0)
-        self.index = np.zeros((len(task), max(k, 1)), dtype=int)
-        self.valid = np.zeros((len(task), max(k, 1)), dtype=bool)
+        self.index = np.zeros((len(self.points), max(k, 1)), dtype=int)
+        self.valid = np.zeros((len(self.points), max(k, 1)), dtype=bool)
         for i, x in enumerate(near):
             self.index[i, : len(x)] = x
             self.valid[i, : len(x)] = True
 
     def measure(self, task: PathTask, T_base_shoe: np.ndarray) -> FeltState:
-        """The residuals and the deepest candidates at the shoe's poses (N, 4, 4)."""
+        """The residuals and the deepest candidates at the shoe's poses (N, 4, 4); 0 off `points`."""
         tool = task.tool
-        R, t = T_base_shoe[:, :3, :3], T_base_shoe[:, :3, 3]
-        pts = np.einsum("nij,nkj->nki", R, self.vertices[self.index]) + t[:, None]  # (N, K, 3) base frame
-        if self.sponge:
-            face, normal = tool.T_base_contact[:3, 3], tool.T_base_contact[:3, 2]
-            v = pts - face
-            along = v @ normal
-            lateral = np.linalg.norm(v - along[..., None] * normal, axis=2)
-            depth = np.where(self.valid & (lateral <= self.radius), -along, -np.inf)
+        n = len(T_base_shoe)
+        T = T_base_shoe[self.points]
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        if self.sponge:  # the face's centre and normal in the shoe's frame, a point a pose
+            c, a = tool.T_base_contact[:3, 3], tool.T_base_contact[:3, 2]
         else:
-            v = pts - tool.centre
-            along = v @ tool.axis
-            radial = v - along[..., None] * tool.axis
-            dist = np.linalg.norm(radial, axis=2)
-            depth = np.where(self.valid & (np.abs(along) <= self.half), self.radius - dist, -np.inf)
+            c, a = tool.centre, tool.axis
+        c_s = np.einsum("nji,nj->ni", R, c[None] - t)
+        a_s = np.einsum("nji,j->ni", R, a)
+        v = self.vertices[self.index] - c_s[:, None]  # (P, K, 3) shoe frame
+        along = np.einsum("pkc,pc->pk", v, a_s)
+        off2 = np.maximum(np.einsum("pkc,pkc->pk", v, v) - along**2, 0.0)
+        if self.sponge:
+            depth = np.where(self.valid & (off2 <= self.radius**2), -along, -np.inf)
+        else:
+            depth = np.where(self.valid & (np.abs(along) <= self.half), self.radius - np.sqrt(off2), -np.inf)
         j = np.argmax(depth, axis=1)
         rows = np.arange(len(j))
         d = depth[rows, j]
-        rho = np.maximum(np.nan_to_num(d, nan=0.0, neginf=0.0) - self.allowed, 0.0) / SCALE_M
+        rho = np.zeros(n)
+        rho[self.points] = np.maximum(np.nan_to_num(d, nan=0.0, neginf=0.0) - self.allowed, 0.0) / SCALE_M
+        p_s = self.vertices[self.index[rows, j]]
+        point = np.zeros((n, 3))
+        point[self.points] = np.einsum("nij,nj->ni", R, p_s) + t
+        radial = np.zeros((n, 3))
         if self.sponge:
-            u = np.tile(tool.T_base_contact[:3, 2], (len(j), 1))  # deeper is against the face's normal
+            radial[self.points] = a  # deeper is against the face's normal
         else:
-            u = radial[rows, j] / np.maximum(dist[rows, j], 1e-9)[:, None]
-        return FeltState(rho, pts[rows, j], u)
+            w = point[self.points] - c
+            w -= (w @ a)[:, None] * a
+            radial[self.points] = w / np.maximum(np.linalg.norm(w, axis=1), 1e-9)[:, None]
+        return FeltState(rho, point, radial)
 
     @staticmethod
     def rows(state: FeltState, twists: np.ndarray, p_flange: np.ndarray) -> np.ndarray:

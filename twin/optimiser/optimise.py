@@ -33,6 +33,7 @@ from twin.robot import Robot
 
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
 
+DEEP_M = 0.0008  # [m] a point this much deeper in the tool than pressed is looked at again (the check allows 1 mm)
 _TILTS = np.zeros(N_PARAMS, dtype=bool)
 _TILTS[[TILT_X, TILT_Y, OFFSET_Y]] = True  # what a roller's path is retried without
 
@@ -117,9 +118,12 @@ class PathOptimiser:
             ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,
                                    self.surface, depths)
             hits = tuple(v.point for v in ev.violations if v.constraint == "collision")
-            if ev.missing_pairs or hits:  # near something the solver had not considered, or between its samples
+            deep = () if ev.contact_depths is None else tuple(
+                int(i) for i in np.flatnonzero(np.nan_to_num(ev.contact_depths) > task.tool.depth_m + DEEP_M))
+            if ev.missing_pairs or hits or deep:  # near something the solver had not considered, or between its samples
                 considered = np.union1d(considered, ev.missing_pairs).astype(int)
-                st2, more = self.solver.solve(task, st.s, seed.branch, st.q, considered, ev.close_points)
+                st2, more = self.solver.solve(task, st.s, seed.branch, st.q, considered,
+                                              tuple(sorted(set(ev.close_points) | set(deep))))
                 if st2 is not None:
                     st, iters = st2, iters + more
                     ev = evaluate_path(self.robot, task, st, self.gains, self.collision, pairs, considered,

@@ -73,6 +73,7 @@ class Gains:
     max_joint_step_rad: float = 0.6  # more between neighbouring points is a jump (a branch flip)
     candidate_margin: float = 0.12  # [m] pairs whose swept boxes stay further than this are left out
     obstacle_points: int = 100  # eq. 4 is evaluated on at most this many points of a path while iterating
+    felt_points: int = 40  # the tool-depth criterion on at most this many (the final check measures every one)
 
 
 @dataclass
@@ -311,16 +312,18 @@ class Solver:
         """
         g = self.gains
         self.memory = DistanceMemory()  # distances of this path only
-        shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
-        pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
-        self.felt = (FeltTerm(task, self.surface.vertices, self.surface.tree)
-                     if self.surface is not None and pressed and shifts else None)
         n = len(task)
         if n > g.obstacle_points:
             idx = np.round(np.linspace(0, n - 1, g.obstacle_points)).astype(int)
             self.obstacle_index = np.unique(np.concatenate([idx, np.asarray(extra_points, dtype=int)]))
         else:
             self.obstacle_index = None
+        shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
+        pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
+        felt_at = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, min(n, g.felt_points))).astype(int),
+                                            np.asarray(extra_points, dtype=int)]))
+        self.felt = (FeltTerm(task, self.surface.vertices, self.surface.tree, felt_at)
+                     if self.surface is not None and pressed and shifts else None)
         st = self.evaluate(task, s0, branch, q0, pairs)
         if st is None or not task.free.any():
             return st, 0
