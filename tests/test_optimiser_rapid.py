@@ -47,7 +47,9 @@ def test_the_module_holds_a_stationary_tool_and_the_robot_held_shoe(program: Sho
     text = program.modules[r.module]
     assert text.startswith(f"MODULE {r.module}\n") and text.rstrip().endswith("ENDMODULE")
     assert f"PROC {r.module}()" in text
-    assert re.search(r"PERS tooldata t_hard_brush := \[FALSE,\[\[875\.000,300\.000,1000\.000\]", text)
+    # the nominal contact from cell.toml's numbers: machine at x 0.95, roller centre (0, 0.40, 1.0), radius 75 mm
+    # towards the robot (-x): (950 - 75, 400, 1000) mm
+    assert re.search(r"PERS tooldata t_hard_brush := \[FALSE,\[\[875\.000,400\.000,1000\.000\]", text)
     assert re.search(r"PERS wobjdata w_shoe := \[TRUE,TRUE,\"\",\[\[0\.000,0\.000,140\.000\]", text)
     assert "speeddata vPath := [80.0," in text
     moves = re.findall(r"^\s*(MoveJ|MoveL) p(\d+), (\w+), (\w+), t_hard_brush\\WObj:=w_shoe;", text, re.M)
