@@ -215,20 +215,18 @@ class CollisionModel:
     def pairs_for(self, working_tool: str, depth_m: float = 0.0) -> np.ndarray:
         """Indices of the pairs that may not touch while `working_tool` presses the shoe by `depth_m`.
 
-        The shoe against the working tool is the intended contact; the robot and the
-        gripper meet the tool as pressed (`_pressed`).
+        The shoe against the working tool is the intended contact (its depth is judged on the
+        shoe's own surface, `twin.optimiser.penetration`); the robot and the gripper must keep
+        clear of the whole, unpressed tool, as the twin holds them (no felt gives way for them).
         """
         name = f"tool:{working_tool}"
-        pressed = self._pressed(working_tool, depth_m)
         keep = []
         for k, (a, b) in enumerate(self.pairs):
             nb = self.bodies[b].name
-            if nb.endswith("@pressed") and b != pressed:
-                continue  # another step's pressed copy
-            if self.bodies[a].name == "shoe" and (nb == name or b == pressed):
+            if nb.endswith("@pressed"):
+                continue  # the pressed copies: the robot meets the tool itself
+            if self.bodies[a].name == "shoe" and nb == name:
                 continue  # the intended contact
-            if nb == name and pressed is not None and b != pressed:
-                continue  # the robot meets the pressed tool instead
             keep.append(k)
         return np.asarray(keep, dtype=int)
 

@@ -42,7 +42,7 @@ __all__ = [
 
 POSITION_TOL_M = 0.0005  # the contract's check
 ANGLE_TOL_DEG = 0.05  # [deg] beyond the path's tolerance (the contract's check allows 0.1)
-FELT_SAFETY_M = 0.0001  # [m] the optimiser holds the felt this much inside the twin's 1 mm (its samples are not all)
+FELT_SAFETY_M = 0.00005  # [m] the optimiser holds the felt this much inside the twin's 1 mm (its samples are not all)
 
 _SUGGEST = {
     "reach": "the pose is outside the robot's workspace on this tool: change the template's orientation angles "

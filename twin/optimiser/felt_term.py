@@ -35,6 +35,7 @@ from twin.optimiser.tasks import PathTask
 __all__ = ["FeltTerm", "FeltState"]
 
 MARGIN_M = 0.0004  # [m] the term acts beyond the pressing depth + this (the check allows 1 mm)
+SPONGE_MARGIN_M = 0.0002  # [m] the same on the sponge: its deepest point may lie on the face's rim, between vertices
 SCALE_M = 0.001  # [m] a residual of one scale weighs like one unit of the other criteria
 
 
@@ -55,7 +56,7 @@ class FeltTerm:
         self.points = np.arange(len(task)) if points is None else np.asarray(points, dtype=int)
         self.sponge = tool.kind == "sponge"
         self.radius, self.half = tool.radius_m, tool.width_m / 2.0
-        self.allowed = tool.depth_m + MARGIN_M
+        self.allowed = tool.depth_m + (SPONGE_MARGIN_M if self.sponge else MARGIN_M)
         self.vertices = np.asarray(vertices, dtype=float)
         tree = tree if tree is not None else cKDTree(self.vertices)
         if self.sponge:  # anywhere on the face, wherever the contact lies on it

@@ -65,7 +65,7 @@ class Gains:
     k_obstacle: float = 20.0
     k_orientation: float = 0.5  # eq. 6
     k_motion: float = 1.0  # section 8: joint motion between neighbours
-    k_felt: float = 20.0  # the shoe no deeper in a roller's felt than pressed (`twin.optimiser.felt_term`)
+    k_felt: float = 40.0  # the shoe no deeper in a roller's felt than pressed (`twin.optimiser.felt_term`)
     max_iterations: int = 25
     tolerance: float = 0.01  # relative decrease of the cost that ends the iteration
     tolerance_met: float = 0.05  # the same once the hard constraints hold (only the margins improve)
