@@ -14,6 +14,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from twin.cell import Cell, load_cell
+from twin.robot import Robot, load_robot
+
 REPO = Path(__file__).resolve().parent.parent
 PREFIX = "ipp/finishing/cell-1"
 
@@ -100,3 +103,15 @@ def service(tmp_path: Path) -> Iterator[ServiceProcess]:
         if svc.alive():
             svc.proc.kill()
             svc.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def cell() -> Cell:
+    """The default cell (config/), once a test module."""
+    return load_cell()
+
+
+@pytest.fixture(scope="module")
+def robot(cell: Cell) -> Robot:
+    """The cell's IRB 2400/16, once a test module."""
+    return load_robot(cell)

@@ -22,20 +22,9 @@ import pytest
 import trimesh
 
 from tests import fk_oracle
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.contact_depth import ContactGauge, tool_surface
-from twin.robot import Robot, load_robot
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
-
+from twin.robot import Robot
 
 SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=0.03)
 

@@ -20,7 +20,7 @@ from plant_bridge.commands.optimise import steps_from_plan
 from plant_bridge.plans import PlanContext, PlanLibrary
 from twin.cell import Cell, load_cell
 from twin.optimiser import StepSpec, check_report, optimise_paths, verify_in_twin
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
 
@@ -40,16 +40,6 @@ KNOWN_INFEASIBLE = {
     ("sneaker", "sponge", "quarter"): ("collision", "sponge's face"),
     ("ankle-boot", "soft-brush", "heel"): ("collision", "motor"),
 }
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 def _library_steps(cell: Cell, model: str, size: float, side: str) -> tuple[list[StepSpec], dict]:

@@ -6,22 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.optimiser.collision import CollisionModel, CollisionOptions, DistanceMemory, reduced_hull
 from twin.optimiser.kinematics import BatchKinematics
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import HOME_SEED
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +39,7 @@ def test_reduced_hull_contains_the_shoe_and_is_small(shoe: trimesh.Trimesh) -> N
 def test_lower_bounds_never_exceed_exact_distances(model: CollisionModel, robot: Robot) -> None:
     kin = BatchKinematics(robot)
     poses = model.body_poses(kin.frames(_near_home(25, 31)))
-    pairs = model.pairs_for("hard-brush", 0.019)
+    pairs = model.pairs_for("hard-brush")
     lb = model.lower_bounds(poses, pairs)
     sw = model.pair_bounds(poses, pairs)
     for i in range(25):
@@ -95,9 +85,9 @@ def test_memory_skips_fcl_without_losing_a_contact(model: CollisionModel, robot:
 
 
 def test_the_intended_contact_is_no_obstacle_but_the_pressed_tool_is(model: CollisionModel) -> None:
-    names = [tuple(model.pair_name(k)) for k in model.pairs_for("sponge", 0.002)]
+    names = [tuple(model.pair_name(k)) for k in model.pairs_for("sponge")]
     assert ("shoe", "tool:sponge") not in names
-    assert ("gripper", "tool:sponge") in names  # as pressed: the shrunk face
+    assert ("gripper", "tool:sponge") in names  # the whole face: no foam gives way for the gripper
     assert ("shoe", "tool:hard-brush") in names
     assert ("shoe", "cream-machine/housing") in names
     assert any(a == "shoe" and b.startswith("robot:link_4") for a, b in names)  # the shoe against the arm

@@ -15,26 +15,28 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
-from tests.fk_oracle import fk, program_breaches, rot, surface_samples
+from tests.fk_oracle import (
+    T_flange_shoe,
+    angle_deg,
+    fk,
+    program_breaches,
+    quat_matrix,
+    rot,
+    smooth_normals,
+    surface_samples,
+    template_tilt_deg,
+)
+from tests.scans import scan_of
 from twin.cell import Cell, load_cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
 from twin.optimiser.tasks import default_tilt_deg
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
 EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 def test_the_oracle_has_abbs_zero_pose_and_signs() -> None:
@@ -126,21 +128,14 @@ def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(
     interpolated; within 10 degrees of the facet's, which differ by up to 8 at the heel), `axis` the template's
     angles off it (a roller: along it), and the independent kinematics put the tcp on the target and its z
     within `tolerance_deg` of `axis`."""
-    import trimesh
-
-    from tests.scans import scan_of
-
     scan = tmp_path / "scan.stl"
     scan_of(shoe_mesh(cell, "oxford", 41, "right"), seed=7, bumps_mm=1.0, noise_mm=0.0).export(scan)
-    EXAMPLE_MESH = scan  # noqa: N806 - this test's own mesh
-    paths = project_all(cell, "oxford", 42, "right", mesh_path=EXAMPLE_MESH)
+    paths = project_all(cell, "oxford", 42, "right", mesh_path=scan)
     steps = [StepSpec(0, "cream", "sponge", None, (paths["toe"], paths["vamp"]), orientation_tolerance_deg=10.0),
              StepSpec(1, "spray", "spray-gun", None, (paths["vamp"], paths["heel"]), orientation_tolerance_deg=15.0),
              StepSpec(2, "brush", "hard-brush", 30.0, (paths["toe"],), orientation_tolerance_deg=5.0)]
-    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
-    mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
-    from tests.fk_oracle import T_flange_shoe, angle_deg, quat_matrix, smooth_normals, template_tilt_deg
-
+    program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=scan)
+    mesh = shoe_mesh(cell, "oxford", 42, "right", scan)
     T_fs = T_flange_shoe()
     checked = 0
     for p in program.report["paths"]:

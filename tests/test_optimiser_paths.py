@@ -14,14 +14,13 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from tests.fk_oracle import program_breaches
 from twin.cell import Cell, load_cell
 from twin.optimiser import StepSpec, check_report, optimise_paths
 from twin.optimiser.tasks import default_tilt_deg
 from twin.paths import ProjectedPath
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
@@ -35,16 +34,6 @@ REASON = re.compile(r"point \d+ of \d+ \(target \[.*\] mm in the shoe\): "
 FEASIBLE = {("toe", "hard-brush"), ("toe", "soft-brush"), ("toe", "sponge"), ("toe", "spray-gun"),
             ("vamp", "hard-brush"), ("vamp", "soft-brush"), ("heel", "sponge"), ("heel", "spray-gun"),
             ("quarter", "spray-gun")}
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 def _tilt(tool: str) -> float:

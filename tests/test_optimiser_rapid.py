@@ -8,21 +8,11 @@ import numpy as np
 import pytest
 
 from plant_bridge.plans.compiler import module_name as compiler_module_name
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.optimiser import ShoeProgram, StepSpec, module_name, optimise_paths, shoe_key
 from twin.rapid import RapidError, confdata, joint_module, read_module, robtarget_module, zone_name
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.templates import project_all
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 @pytest.fixture(scope="module")

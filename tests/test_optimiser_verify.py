@@ -8,22 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths, verify_in_twin
 from twin.optimiser.tasks import default_tilt_deg
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 @pytest.fixture(scope="module")

@@ -26,10 +26,10 @@ from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.plc import SimPlc
 from plant_bridge.devices.sim.robot import SimRobot
 from tests import fk_oracle
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.fmu import PlantPhysics
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
 from twin.templates import project_all
@@ -38,16 +38,6 @@ SHOE = {"model": "oxford", "size_eu": 42, "side": "right", "mesh": None}
 TRUE_RADIUS_MM = 73.0  # the hard brush's felt, worn 2 mm below the cell's 75 mm
 DEPTH_TOL_MM = 0.08  # the oracle's random samples (0.05 mm) and the twin's felt samples (0.025 mm)
 FOAM_MM = 40.0
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,11 @@ import pytest
 import trimesh
 
 from tests import fk_oracle
-from twin.cell import Cell, load_cell
+from twin.cell import Cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
 from twin.optimiser.path_result import PathResult
 from twin.optimiser.verify import Verification, twin_depths_into_report, verify_in_twin
-from twin.robot import Robot, load_robot
+from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
@@ -31,16 +31,6 @@ SAMPLE_TOL_MM = 0.05  # the oracle's random samples miss the deepest point by le
 # the twin samples a felt's triangles 2.5 mm apart: between samples the surface lies at most h^2 / (6 g) deeper,
 # 0.019 mm at g = 56 mm from the felt's axis (exact on the sponge's flat face)
 FELT_SAG_MM = 0.025
-
-
-@pytest.fixture(scope="module")
-def cell() -> Cell:
-    return load_cell()
-
-
-@pytest.fixture(scope="module")
-def robot(cell: Cell) -> Robot:
-    return load_robot(cell)
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.cell import Cell
-from twin.optimiser.penetration import ShoeSurface, felt_depths
+from twin.optimiser.penetration import ShoeSurface, felt_depths, near_chunks
 from twin.robot import Robot
 
 __all__ = [
@@ -48,7 +48,6 @@ __all__ = [
 ]
 
 DEFAULT_SPONGE_THICKNESS_MM = 40.0  # the foam disc of the cream machine (the twin's world draws it so)
-_CHUNK = 24  # path points whose vertices are preselected together
 
 
 @dataclass(frozen=True)
@@ -149,18 +148,8 @@ def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.nda
     T = np.asarray(T_base_shoe, dtype=float)
     out = np.full(len(T), np.nan)
     r, th = sponge.radius_m, sponge.width_m
-    R = T[:, :3, :3]
-    centre = np.einsum("nji,nj->ni", R, sponge.centre[None] - T[:, :3, 3])  # the face's centre, shoe frame
-    normal = np.einsum("nji,j->ni", R, sponge.axis)
-    h_max = float(surface.edge_m.max(initial=0.0))
-    reach = math.hypot(r, th) + h_max  # a face with no corner this near holds nothing in the foam
-    ok = np.flatnonzero(np.isfinite(centre).all(axis=1) & np.isfinite(normal).all(axis=1))
-    for start in range(0, len(ok), _CHUNK):
-        k = ok[start:start + _CHUNK]
-        c, n = centre[k], normal[k]
-        mid = c.mean(axis=0)
-        idx = np.asarray(surface.tree.query_ball_point(mid, reach + float(np.linalg.norm(c - mid, axis=1).max())),
-                         dtype=int)
+    # a face with no corner this near the face's centre holds nothing in the foam
+    for k, c, n, idx in near_chunks(surface, sponge.centre, sponge.axis, T, math.hypot(r, th)):
         out[k] = 0.0
         if len(idx) == 0:
             continue

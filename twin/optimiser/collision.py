@@ -2,8 +2,8 @@
 
 The bodies (`twin.optimiser.bodies`): the robot's link primitives, the gripper and the
 shoe's convex polytope move; the machines, the tools and the storages stand. The intended
-contact, the shoe against the tool that works it, is no obstacle; the robot and the
-gripper against that tool are (as the pressed felt gives way, `CollisionModel.pairs_for`).
+contact, the shoe against the tool that works it, is no obstacle (its depth is judged on the
+shoe's surface); the robot and the gripper against that tool are (`CollisionModel.pairs_for`).
 
 No mesh-to-mesh query runs in the inner loop: the shoe is its convex hull (fcl's GJK on
 a hull is about 15 times cheaper than on the mesh), and cheap numpy lower bounds (sphere
@@ -145,8 +145,6 @@ class CollisionModel:
         self._static_half = np.array([b.half for b in static])
         self._static_box = np.array([b.kind == "box" for b in static])
         self.pairs = self._pairs()
-        self._pressed_cache: dict[tuple[str, float], int | None] = {}
-        self._roller_names = {f"tool:{n}" for n, t in cell.tools.items() if t.kind == "roller"}
         self._req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._joint_ids = [robot.model.getJointId(n) for n in robot.joint_names]
         self._q_idx = [robot.model.joints[j].idx_q for j in self._joint_ids]
@@ -168,52 +166,8 @@ class CollisionModel:
                         out.append((a, b))
         return np.asarray(out, dtype=int).reshape(-1, 2)
 
-    def _add_static(self, body: Body) -> int:
-        """Append a static body (and its pairs with every moving body that may meet it); its index."""
-        k = len(self.bodies)
-        self.bodies.append(body)
-        self._objects.append(body.make_object())
-        R = body.T_parent_body[:3, :3]
-        half = np.abs(R) @ body.half if body.kind == "box" else (
-            np.abs(R[:, 2]) * body.half[1] + body.half[0] * np.sqrt(np.maximum(1.0 - R[:, 2] ** 2, 0.0)))
-        self._static_R = np.concatenate([self._static_R, R[None]])
-        self._static_p = np.concatenate([self._static_p, body.T_parent_body[None, :3, 3]])
-        self._static_lo = np.concatenate([self._static_lo, (body.T_parent_body[:3, 3] - half)[None]])
-        self._static_hi = np.concatenate([self._static_hi, (body.T_parent_body[:3, 3] + half)[None]])
-        self._static_half = np.concatenate([self._static_half, body.half[None]])
-        self._static_box = np.concatenate([self._static_box, [body.kind == "box"]])
-        new = [(a, k) for a in range(self.n_moving) if self.bodies[a].chain > 0]
-        self.pairs = np.concatenate([self.pairs, np.asarray(new, dtype=int).reshape(-1, 2)])
-        return k
-
-    def _pressed(self, tool: str, depth_m: float) -> int | None:
-        """The working tool as the robot meets it while it presses into the shoe by `depth_m`.
-
-        The felt (or sponge) gives way by the depth where the shoe presses it, so what the
-        gripper and the robot could meet there is the tool shrunk by the depth: a roller
-        of radius r - d, a sponge face d further back.
-        """
-        key = (tool, round(depth_m, 5))
-        if key in self._pressed_cache:
-            return self._pressed_cache[key]
-        name = f"tool:{tool}"
-        idx = next((k for k, b in enumerate(self.bodies) if b.name == name), None)
-        if idx is None or depth_m <= 0.0:
-            self._pressed_cache[key] = idx
-            return idx
-        b = self.bodies[idx]
-        radius, length = float(b.half[0]), 2.0 * float(b.half[1])
-        T = b.T_parent_body.copy()
-        if b.name in self._roller_names:
-            radius = max(radius - depth_m, 1e-3)
-        else:
-            T[:3, 3] -= depth_m * T[:3, 2]
-        k = self._add_static(primitive(f"{name}@pressed", "cylinder", (radius, length), T, 0, "base"))
-        self._pressed_cache[key] = k
-        return k
-
-    def pairs_for(self, working_tool: str, depth_m: float = 0.0) -> np.ndarray:
-        """Indices of the pairs that may not touch while `working_tool` presses the shoe by `depth_m`.
+    def pairs_for(self, working_tool: str) -> np.ndarray:
+        """Indices of the pairs that may not touch while `working_tool` presses the shoe.
 
         The shoe against the working tool is the intended contact (its depth is judged on the
         shoe's own surface, `twin.optimiser.penetration`); the robot and the gripper must keep
@@ -222,18 +176,15 @@ class CollisionModel:
         name = f"tool:{working_tool}"
         keep = []
         for k, (a, b) in enumerate(self.pairs):
-            nb = self.bodies[b].name
-            if nb.endswith("@pressed"):
-                continue  # the pressed copies: the robot meets the tool itself
-            if self.bodies[a].name == "shoe" and nb == name:
+            if self.bodies[a].name == "shoe" and self.bodies[b].name == name:
                 continue  # the intended contact
             keep.append(k)
         return np.asarray(keep, dtype=int)
 
     def pair_name(self, k: int) -> tuple[str, str]:
-        """The two bodies' names (a pressed working tool by its own name)."""
+        """The two bodies' names."""
         a, b = self.pairs[k]
-        return self.bodies[a].name, self.bodies[b].name.removesuffix("@pressed")
+        return self.bodies[a].name, self.bodies[b].name
 
     # ------------------------------------------------------------------ poses
     def body_poses(self, frames: ChainFrames) -> BodyPoses:

@@ -243,20 +243,31 @@ def _sponge_surface(task: PathTask) -> object:
                        DEFAULT_SPONGE_THICKNESS_MM / 1000.0)
 
 
-def sponge_violation(task: PathTask, depths: np.ndarray) -> Violation | None:
-    """The first point where the shoe lies more than 1 mm deeper in the sponge's foam than it is pressed."""
-    tool = task.tool
-    allowed = tool.depth_m + DEPTH_SLACK_M
-    bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) > allowed)
+def _too_deep(depths: np.ndarray, depth_m: float, hidden_m: float, where: str, span: str | None,
+              suggestion: str) -> Violation | None:
+    """The first point where the shoe lies (with what the samples may hide, `hidden_m`) deeper in `where` than
+    `depth_m` + 1 mm; `span` words the points too deep ("points" counts them, None names the first and last)."""
+    allowed = depth_m + DEPTH_SLACK_M
+    bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) + hidden_m > allowed)
     if len(bad) == 0:
         return None
     i = int(bad[0])
     worst = int(bad[np.argmax(depths[bad])])
-    return Violation(i, "collision", f"the shoe lies {depths[i] * 1000:.2f} mm deep in the sponge's face, "
+    if span is None:
+        span = f"point {bad[0] + 1}" if len(bad) == 1 else f"points {bad[0] + 1} to {bad[-1] + 1}"
+        count = f"{span} of {len(depths)} too deep"
+    else:
+        count = f"{len(bad)} of {len(depths)} {span} too deep"
+    return Violation(i, "collision", f"the shoe lies {depths[i] * 1000:.2f} mm deep in {where}, "
                                      f"{(depths[i] - allowed) * 1000:.2f} mm deeper than the pressing depth "
-                                     f"{tool.depth_m * 1000:.2f} mm + {DEPTH_SLACK_M * 1000:.0f} mm allows "
-                                     f"({len(bad)} of {len(depths)} points too deep, the deepest "
-                                     f"{depths[worst] * 1000:.2f} mm at point {worst + 1})", suggestion=_SUGGEST_FOAM)
+                                     f"{depth_m * 1000:.2f} mm + {DEPTH_SLACK_M * 1000:.0f} mm allows "
+                                     f"({count}, the deepest {depths[worst] * 1000:.2f} mm at point {worst + 1})",
+                     suggestion=suggestion)
+
+
+def sponge_violation(task: PathTask, depths: np.ndarray) -> Violation | None:
+    """The first point where the shoe lies more than 1 mm deeper in the sponge's foam than it is pressed."""
+    return _too_deep(depths, task.tool.depth_m, 0.0, "the sponge's face", "points", _SUGGEST_FOAM)
 
 
 def felt_fails(evaluation: Evaluation) -> bool:
@@ -271,19 +282,8 @@ def felt_violation(task: PathTask, depths: np.ndarray, surface: ShoeSurface) -> 
     samples (`ShoeSurface.sag_m`) must stay within the allowance.
     """
     tool = task.tool
-    allowed = tool.depth_m + DEPTH_SLACK_M
-    sag = surface.sag_m(tool.radius_m - allowed) + FELT_SAFETY_M
-    bad = np.flatnonzero(np.nan_to_num(depths, nan=0.0) + sag > allowed)
-    if len(bad) == 0:
-        return None
-    i = int(bad[0])
-    span = f"point {bad[0] + 1}" if len(bad) == 1 else f"points {bad[0] + 1} to {bad[-1] + 1}"
-    worst = int(bad[np.argmax(depths[bad])])
-    return Violation(i, "collision", f"the shoe lies {depths[i] * 1000:.2f} mm deep in the felt of {tool.name}, "
-                                     f"{(depths[i] - allowed) * 1000:.2f} mm deeper than the pressing depth "
-                                     f"{tool.depth_m * 1000:.2f} mm + {DEPTH_SLACK_M * 1000:.0f} mm allows "
-                                     f"({span} of {len(depths)} too deep, the deepest {depths[worst] * 1000:.2f} mm "
-                                     f"at point {worst + 1})", suggestion=_SUGGEST_FELT)
+    hidden = surface.sag_m(tool.radius_m - tool.depth_m - DEPTH_SLACK_M) + FELT_SAFETY_M
+    return _too_deep(depths, tool.depth_m, hidden, f"the felt of {tool.name}", None, _SUGGEST_FELT)
 
 
 def describe(task: PathTask, violation: Violation) -> str:

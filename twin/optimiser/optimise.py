@@ -34,8 +34,8 @@ from twin.robot import Robot
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
 
 DEEP_M = 0.0008  # [m] a point this much deeper in the tool than pressed is looked at again (the check allows 1 mm)
-_TILTS = np.zeros(N_PARAMS, dtype=bool)
-_TILTS[[TILT_X, TILT_Y, OFFSET_Y]] = True  # what a roller's path is retried without
+_UPRIGHT = np.zeros(N_PARAMS, dtype=bool)
+_UPRIGHT[[TILT_X, TILT_Y, OFFSET_Y]] = True  # what a roller's path is retried without (the tool on the axis)
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +91,7 @@ class PathOptimiser:
     def _pairs(self, task: PathTask) -> np.ndarray:
         if self.collision is None:
             return np.zeros(0, dtype=int)
-        return self.collision.pairs_for(task.tool.name, task.tool.depth_m)
+        return self.collision.pairs_for(task.tool.name)
 
     def optimise(self, task: PathTask, method: str = "paper", q_seed: np.ndarray | None = None) -> PathSolution:
         if method not in METHODS:
@@ -135,8 +135,8 @@ class PathOptimiser:
                 break
         if best is not None and not best[2].feasible and self._felt_binds(task, best[2]):
             # the tilts let the felt's edge dig in: the path with the tool on the template's axis may hold
-            upright = replace(task, free=task.free & ~_TILTS, lower=np.where(_TILTS, 0.0, task.lower),
-                              upper=np.where(_TILTS, 0.0, task.upper))
+            upright = replace(task, free=task.free & ~_UPRIGHT, lower=np.where(_UPRIGHT, 0.0, task.lower),
+                              upper=np.where(_UPRIGHT, 0.0, task.upper))
             again = self.optimise(upright, method, q_seed)
             if again.feasible:
                 return replace(again, task=task, seconds=time.perf_counter() - t0)

@@ -23,6 +23,7 @@ neighbouring path points at once.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Protocol
 
 import numpy as np
@@ -100,6 +101,25 @@ def _to_segment(v: np.ndarray, axis: np.ndarray, half: float) -> tuple[np.ndarra
     return np.sqrt(radial2 + out**2), out == 0.0
 
 
+def near_chunks(
+    surface: ShoeSurface, centre: np.ndarray, axis: np.ndarray, T_base_shoe: np.ndarray, reach_m: float
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """A tool's centre and axis (base frame) in the shoe's frame at each finite pose (N, 4, 4), by chunks of
+    neighbouring poses: (the poses' indices, the centres (k, 3), the axes (k, 3), the vertices within
+    `reach_m` + the longest edge of any centre of the chunk)."""
+    R, t = T_base_shoe[:, :3, :3], T_base_shoe[:, :3, 3]
+    centres = np.einsum("nji,nj->ni", R, centre[None] - t)
+    axes = np.einsum("nji,j->ni", R, axis)
+    reach = reach_m + float(surface.edge_m.max(initial=0.0))
+    ok = np.flatnonzero(np.isfinite(centres).all(axis=1) & np.isfinite(axes).all(axis=1))
+    for start in range(0, len(ok), _CHUNK):
+        k = ok[start:start + _CHUNK]
+        c, a = centres[k], axes[k]
+        mid = c.mean(axis=0)
+        idx = surface.tree.query_ball_point(mid, reach + float(np.linalg.norm(c - mid, axis=1).max()))
+        yield k, c, a, np.asarray(idx, dtype=int)
+
+
 def felt_depths(surface: ShoeSurface, tool: Felt, T_base_shoe: np.ndarray, floor_m: float = 0.0) -> np.ndarray:
     """(N,) [m] how deep the shoe's samples lie in the roller's unpressed felt at each shoe pose (N, 4, 4).
 
@@ -113,18 +133,8 @@ def felt_depths(surface: ShoeSurface, tool: Felt, T_base_shoe: np.ndarray, floor
     T = np.asarray(T_base_shoe, dtype=float)
     out = np.full(len(T), np.nan)
     r, half = tool.radius_m, tool.width_m / 2.0
-    R = T[:, :3, :3]
-    centre = np.einsum("nji,nj->ni", R, tool.centre[None] - T[:, :3, 3])  # the felt's centre in the shoe's frame
-    axis = np.einsum("nji,j->ni", R, tool.axis)
-    h_max = float(surface.edge_m.max(initial=0.0))
-    reach = math.hypot(max(r - floor_m, 0.0), half) + h_max  # a face farther than this holds nothing deep enough
-    ok = np.flatnonzero(np.isfinite(centre).all(axis=1) & np.isfinite(axis).all(axis=1))
-    for start in range(0, len(ok), _CHUNK):
-        k = ok[start:start + _CHUNK]
-        c, a = centre[k], axis[k]
-        mid = c.mean(axis=0)
-        idx = np.asarray(surface.tree.query_ball_point(mid, reach + float(np.linalg.norm(c - mid, axis=1).max())),
-                         dtype=int)
+    reach = math.hypot(max(r - floor_m, 0.0), half)  # a face farther than this holds nothing deep enough
+    for k, c, a, idx in near_chunks(surface, tool.centre, tool.axis, T, reach):
         out[k] = 0.0
         if len(idx) == 0:
             continue

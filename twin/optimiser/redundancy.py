@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from twin.optimiser.collision import CollisionModel, Contact, DistanceMemory
-from twin.optimiser.felt_term import FeltState, FeltTerm
+from twin.optimiser.depth_term import DepthState, DepthTerm
 from twin.optimiser.kinematics import BatchKinematics, ChainFrames
 from twin.optimiser.penetration import ShoeSurface
 from twin.optimiser.tasks import OFFSET_X, OFFSET_Y, TILT_X, TILT_Y, PathTask
@@ -65,7 +65,7 @@ class Gains:
     k_obstacle: float = 20.0
     k_orientation: float = 0.5  # eq. 6
     k_motion: float = 1.0  # section 8: joint motion between neighbours
-    k_felt: float = 40.0  # the shoe no deeper in a roller's felt than pressed (`twin.optimiser.felt_term`)
+    k_depth: float = 40.0  # the shoe no deeper in a felt or the sponge than pressed (`twin.optimiser.depth_term`)
     max_iterations: int = 25
     tolerance: float = 0.01  # relative decrease of the cost that ends the iteration
     tolerance_met: float = 0.05  # the same once the hard constraints hold (only the margins improve)
@@ -73,7 +73,7 @@ class Gains:
     max_joint_step_rad: float = 0.6  # more between neighbouring points is a jump (a branch flip)
     candidate_margin: float = 0.12  # [m] pairs whose swept boxes stay further than this are left out
     obstacle_points: int = 100  # eq. 4 is evaluated on at most this many points of a path while iterating
-    felt_points: int = 40  # the tool-depth criterion on at most this many (the final check measures every one)
+    depth_points: int = 40  # the tool-depth criterion on at most this many (the final check measures every one)
 
 
 @dataclass
@@ -92,7 +92,7 @@ class PathState:
     contact_grads: list[np.ndarray]
     cost: float
     parts: dict[str, float]
-    felt: FeltState | None = None  # the felt-depth criterion's state (a roller with free tilts or offset)
+    depth: DepthState | None = None  # the tool-depth criterion's state (a pressing tool with free tilts or offsets)
 
 
 def within_cone(task: PathTask, s: np.ndarray) -> None:
@@ -130,7 +130,7 @@ class Solver:
         self.gains = gains
         self.collision = collision
         self.surface = surface
-        self.felt: FeltTerm | None = None
+        self.depth: DepthTerm | None = None
         self.memory = DistanceMemory()
         self.obstacle_index: np.ndarray | None = None
 
@@ -176,11 +176,11 @@ class Solver:
             found = self.collision.contacts_within(poses, pairs, g.clearance_active, self.memory)
             grads = list(self.collision.gradients(sub, found))
             contacts = [replace(c, point=int(idx[c.point])) for c in found]
-        felt = self.felt.measure(task, T_f @ np.linalg.inv(task.T_shoe_flange)[None]) if self.felt else None
+        depth = self.depth.measure(task, T_f @ np.linalg.inv(task.T_shoe_flange)[None]) if self.depth else None
         parts = self._cost_parts(task, s, q, manip, contacts)
-        if felt is not None:
-            parts["felt"] = 0.5 * g.k_felt * float(np.sum(felt.rho**2))
-        st = PathState(s, q, T_f, C, frames, A, manip, manip_grad, contacts, grads, sum(parts.values()), parts, felt)
+        if depth is not None:
+            parts["depth"] = 0.5 * g.k_depth * float(np.sum(depth.rho**2))
+        st = PathState(s, q, T_f, C, frames, A, manip, manip_grad, contacts, grads, sum(parts.values()), parts, depth)
         if with_basis:
             basis = self.basis(task, st)
             if basis is None:
@@ -258,15 +258,15 @@ class Solver:
             row = -(dg @ A[c.point]) / g.clearance_active
             Hd[c.point] += g.k_obstacle * np.outer(row, row)
             grad[c.point] += g.k_obstacle * rho * row
-        # the felt's depth: the shoe's deepest point pushed back out of the felt
-        if st.felt is not None and np.any(st.felt.rho > 0.0):
-            act = st.felt.rho > 0.0
+        # the tool's depth: the shoe's deepest point pushed back out of the felt or the foam
+        if st.depth is not None and np.any(st.depth.rho > 0.0):
+            act = st.depth.rho > 0.0
             Xi = task.twists(st.s[act], st.T_flange[act], st.C[act])[:, :, task.free]
             row = np.zeros((n, r))
-            sub = FeltState(st.felt.rho[act], st.felt.point[act], st.felt.radial[act])
-            row[act] = FeltTerm.rows(sub, Xi, st.T_flange[act, :3, 3])
-            Hd += g.k_felt * np.einsum("ni,nj->nij", row, row)
-            grad += g.k_felt * st.felt.rho[:, None] * row
+            sub = DepthState(st.depth.rho[act], st.depth.point[act], st.depth.radial[act])
+            row[act] = DepthTerm.rows(sub, Xi, st.T_flange[act, :3, 3])
+            Hd += g.k_depth * np.einsum("ni,nj->nij", row, row)
+            grad += g.k_depth * st.depth.rho[:, None] * row
         # orientation (eq. 6): the free tilt columns
         cols = np.flatnonzero(task.free)
         for j, col in enumerate(cols):
@@ -320,9 +320,9 @@ class Solver:
             self.obstacle_index = None
         shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
         pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
-        felt_at = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, min(n, g.felt_points))).astype(int),
+        depth_at = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, min(n, g.depth_points))).astype(int),
                                             np.asarray(extra_points, dtype=int)]))
-        self.felt = (FeltTerm(task, self.surface.vertices, self.surface.tree, felt_at)
+        self.depth = (DepthTerm(task, self.surface.vertices, self.surface.tree, depth_at)
                      if self.surface is not None and pressed and shifts else None)
         st = self.evaluate(task, s0, branch, q0, pairs)
         if st is None or not task.free.any():

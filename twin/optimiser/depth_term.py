@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 
 from twin.optimiser.tasks import PathTask
 
-__all__ = ["FeltTerm", "FeltState"]
+__all__ = ["DepthTerm", "DepthState"]
 
 MARGIN_M = 0.0004  # [m] the term acts beyond the pressing depth + this (the check allows 1 mm)
 SPONGE_MARGIN_M = 0.0002  # [m] the same on the sponge: its deepest point may lie on the face's rim, between vertices
@@ -40,14 +40,14 @@ SCALE_M = 0.001  # [m] a residual of one scale weighs like one unit of the other
 
 
 @dataclass(frozen=True)
-class FeltState:
+class DepthState:
     rho: np.ndarray  # (N,) scaled residuals, 0 where the shoe lies no deeper than allowed
     point: np.ndarray  # (N, 3) the deepest candidate in the base frame
     radial: np.ndarray  # (N, 3) unit: the direction that makes it shallower (from the felt's axis; the face's normal)
 
 
-class FeltTerm:
-    """The felt-depth criterion of one roller path on one shoe surface (vertices in the shoe's frame)."""
+class DepthTerm:
+    """The tool-depth criterion of one pressing path (a felt or the sponge); vertices in the shoe's frame."""
 
     def __init__(self, task: PathTask, vertices: np.ndarray, tree: cKDTree | None = None,
                  points: np.ndarray | None = None) -> None:
@@ -72,7 +72,7 @@ class FeltTerm:
             self.index[i, : len(x)] = x
             self.valid[i, : len(x)] = True
 
-    def measure(self, task: PathTask, T_base_shoe: np.ndarray) -> FeltState:
+    def measure(self, task: PathTask, T_base_shoe: np.ndarray) -> DepthState:
         """The residuals and the deepest candidates at the shoe's poses (N, 4, 4); 0 off `points`."""
         tool = task.tool
         n = len(T_base_shoe)
@@ -106,10 +106,10 @@ class FeltTerm:
             w = point[self.points] - c
             w -= (w @ a)[:, None] * a
             radial[self.points] = w / np.maximum(np.linalg.norm(w, axis=1), 1e-9)[:, None]
-        return FeltState(rho, point, radial)
+        return DepthState(rho, point, radial)
 
     @staticmethod
-    def rows(state: FeltState, twists: np.ndarray, p_flange: np.ndarray) -> np.ndarray:
+    def rows(state: DepthState, twists: np.ndarray, p_flange: np.ndarray) -> np.ndarray:
         """(N, r) d rho / d s of the free parameters, from their flange twists (N, 6, r) in the base."""
         lever = state.point - p_flange  # (N, 3)
         vel = twists[:, :3, :] + np.cross(twists[:, 3:, :].transpose(0, 2, 1), lever[:, None, :]).transpose(0, 2, 1)
