@@ -70,7 +70,8 @@ def resample(path: ProjectedPath, n: int) -> ProjectedPath:
     p = np.column_stack([np.interp(t, s, path.points[:, k]) for k in range(3)])
     nn = np.column_stack([np.interp(t, s, path.normals[:, k]) for k in range(3)])
     nn /= np.linalg.norm(nn, axis=1)[:, None]
-    return ProjectedPath(path.name, p, nn, float(s[-1]) / (n - 1), path.coverage, path.orientation_rpy_deg, path.tools)
+    return ProjectedPath(path.name, p, nn, float(s[-1]) / (n - 1), path.coverage, path.orientation_rpy_deg, path.tools,
+                         path.tool_rpy_deg)
 
 
 def service_optimiser(cell: Cell, robot: Robot, model: str, size: float, side: str) -> PathOptimiser:

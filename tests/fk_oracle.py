@@ -163,13 +163,18 @@ def pressing_depth(tool: str, force_n: float | None, cell: dict[str, Any] | None
     return float(force_n) / g["compliance_n_per_mm"] / 1000.0
 
 
-def template_tilt_deg(shoe_model: str, path: str) -> float | None:
+def template_tilt_deg(shoe_model: str, path: str, tool: str | None = None) -> float | None:
     """How far the template turns the tool's axis off the normal (roll and pitch of the paper's fig. 8,
-    Rz(yaw) Ry(pitch) Rx(roll) on z: cos tilt = cos pitch cos roll); None for an unknown template."""
+    Rz(yaw) Ry(pitch) Rx(roll) on z: cos tilt = cos pitch cos roll), `tool`'s own angles where the
+    template gives them (`tool_angles_deg`); None for an unknown template."""
     t = config(f"shoes/{shoe_model}.toml").get("templates", {}).get(path)
     if t is None:
         return None
-    r, p = math.radians(float(t.get("roll_deg", 0.0))), math.radians(float(t.get("pitch_deg", 0.0)))
+    own = t.get("tool_angles_deg", {}).get(tool) if tool else None
+    if own is not None:
+        r, p = math.radians(float(own[0])), math.radians(float(own[1]))
+    else:
+        r, p = math.radians(float(t.get("roll_deg", 0.0))), math.radians(float(t.get("pitch_deg", 0.0)))
     return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(r) * math.cos(p)))))
 
 
@@ -243,7 +248,7 @@ def program_breaches(report: dict[str, Any], modules: dict[str, str], steps: Seq
             out += _tool_frame_breaches(where, g, T_tool)
             if len(flanges) != len(q):
                 out.append(f"{where}: {len(flanges)} robtargets for {len(q)} joint vectors")
-            tilt = template_tilt_deg(shoe_model, path.name)
+            tilt = template_tilt_deg(shoe_model, path.name, step.tool)
             want_deg = 0.0 if g["kind"] == "roller" or tilt is None else tilt  # a roller presses along the normal
             _closest, normals = smooth_normals(mesh, path.points)
             for i, qi in enumerate(q):

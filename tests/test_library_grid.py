@@ -29,16 +29,16 @@ pytestmark = pytest.mark.slow
 SIZES = (35.0, 38.5, 42.0, 45.5, 48.0)
 SIDES = ("left", "right")
 # (model, tool, path) the optimiser finds infeasible on some sizes or sides, and the constraint it names there:
-# - the sneaker's blunt, high toe box puts the forearm past joint 3's limit on the sponge and the elbow into
-#   the spray booth's roof (every size; the toe template 5 mm higher suits the sponge and gun, not the rollers);
-# - the sneaker's quarter: the flat sponge face meets its side up to 0.3 mm deeper than the 1 mm allowed
-#   (35, 42, 45.5 right, 48);
-# - the ankle boot at 48: its heel on the soft felt brings the shoe 3.5 mm from the motor (5 mm needed).
+# - the sneaker's blunt, high toe box puts the forearm past joint 3's limit on the sponge (every size and
+#   side; tilting the template lets the flat face dig 1.4 to 4.7 mm too deep instead). The gun sprays it from
+#   its own pitch (`tool_angles_deg` in sneaker.toml) and is no longer listed;
+# - the quarter on the sponge, the sneaker's (35 right, 48) and the ankle boot's (35 and 48 left): the flat
+#   face meets its side up to 0.7 mm deeper than the 1 mm allowed, a larger tilt (15 deg) does not help.
+# The soft felt's heel at size 48 is no longer listed: the motor is 0.24 m long (config/cell.toml).
 KNOWN_INFEASIBLE = {
     ("sneaker", "sponge", "toe"): ("limit", "joint_3"),
-    ("sneaker", "spray-gun", "toe"): ("collision", "spray-cabin"),
     ("sneaker", "sponge", "quarter"): ("collision", "sponge's face"),
-    ("ankle-boot", "soft-brush", "heel"): ("collision", "motor"),
+    ("ankle-boot", "sponge", "quarter"): ("collision", "sponge's face"),
 }
 
 
@@ -82,6 +82,5 @@ def test_the_library_is_feasible_and_verified_on_every_size_and_side(cell: Cell,
                     failures.append(f"{model} {size:g} {side} {r.tool} {path} ({', '.join(users[(i, path)])}): "
                                     f"{r.reason}")
     assert not failures, "\n".join(failures)
-    if model == "sneaker":  # its toe is out of reach on the sponge and the gun at every size and side
-        assert {(t, p) for _s, _d, t, p in known_seen} >= {("sponge", "toe"), ("spray-gun", "toe")}
-        assert sum(p == "toe" for *_x, p in known_seen) == 2 * len(SIZES) * len(SIDES)
+    if model == "sneaker":  # its toe is out of reach on the sponge at every size and side
+        assert sum(p == "toe" for *_x, p in known_seen) == len(SIZES) * len(SIDES)

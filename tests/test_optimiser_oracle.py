@@ -125,7 +125,7 @@ def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(
 ) -> None:
     """CONTRACT.md section 6 on a mesh nobody modelled (a size-41 last reshaped by smooth 1 mm bumps, in a
     scanner's frame, registered): `normal` is the mesh's own normal at `target` (its vertex normals
-    interpolated; within 10 degrees of the facet's, which differ by up to 8 at the heel), `axis` the template's
+    interpolated; within 5 degrees of the facet's, as the issue asks of any mesh), `axis` the template's
     angles off it (a roller: along it), and the independent kinematics put the tcp on the target and its z
     within `tolerance_deg` of `axis`."""
     scan = tmp_path / "scan.stl"
@@ -141,13 +141,13 @@ def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(
     for p in program.report["paths"]:
         step = next(s for s in steps if s.index == p["step_index"])
         assert p["tolerance_deg"] == pytest.approx(step.orientation_tolerance_deg)
-        want_tilt = 0.0 if p["tool"] == "hard-brush" else template_tilt_deg("oxford", p["path"])
+        want_tilt = 0.0 if p["tool"] == "hard-brush" else template_tilt_deg("oxford", p["path"], p["tool"])
         targets = np.asarray([pt["target"] for pt in p["points"]])
         _closest, smooth = smooth_normals(mesh, targets)  # the oracle's: trimesh's vertex normals interpolated
         _c, _d, tri = trimesh.proximity.closest_point(mesh, targets)
         for i, pt in enumerate(p["points"]):
             assert angle_deg(pt["normal"], smooth[i]) < 1.0, (p["path"], i)
-            assert angle_deg(pt["normal"], mesh.face_normals[tri[i]]) < 10.0, (p["path"], i)  # the facet it lies on
+            assert angle_deg(pt["normal"], mesh.face_normals[tri[i]]) < 5.0, (p["path"], i)  # the facet it lies on
             assert angle_deg(pt["axis"], -np.asarray(pt["normal"])) == pytest.approx(want_tilt, abs=0.01)
             if not p["feasible"]:
                 continue

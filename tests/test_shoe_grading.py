@@ -92,11 +92,17 @@ def test_size_48_is_not_a_magnified_size_35(cell, model):
 
 
 def test_the_canonical_oxford_is_the_one_the_templates_were_drawn_on(cell):
-    """Size 42 is where grading starts: its last is the one of before grading existed (pinned numbers)."""
-    m = cached_last(cell.shoe_model("oxford"), 42)
-    assert np.allclose(m.extents, [0.290014, 0.10353056, 0.1043934], atol=1e-6)
-    assert np.allclose(m.bounds[0], [-0.06926149, -0.04996946, -0.1043934], atol=1e-6)
-    assert len(m.faces) == 5760
+    """Size 42 is where grading starts: its last is the one of before grading existed (pinned numbers).
+
+    Pinned again when the mesh went from 60 x 48 to 160 x 64 vertices (finer facets at the heel
+    cap): the length is unchanged, the width and height moved by a few micrometres, and the
+    opening's centre (the origin) 0.9 mm towards the toe, since its rim is sampled more finely."""
+    model = cell.shoe_model("oxford")
+    m = cached_last(model, 42)
+    assert np.allclose(m.extents, [0.290014, 0.10353637, 0.10440393], atol=1e-6)
+    assert np.allclose(m.bounds[0], [-0.07018877, -0.04996448, -0.10440393], atol=1e-6)
+    rings, around = model["last"]["rings"], model["last"]["around"]
+    assert len(m.faces) == 2 * around * rings  # the ring grid's quads, two triangles each, and the two caps' fans
 
 
 def test_grading_defaults_apply_without_a_table(cell):

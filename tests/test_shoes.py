@@ -89,7 +89,7 @@ def test_last_is_a_watertight_shoe_at_every_size(oxford, side):
         m = cached_last(oxford, size, side)
         assert m.is_watertight and m.is_winding_consistent, size
         assert m.volume > 0, size
-        assert 2000 <= len(m.faces) <= 8000
+        assert 2000 <= len(m.faces) <= 40000  # facets within 3 degrees; small enough for PyBullet
         lo, hi = m.bounds
         assert lo[0] < 0 < hi[0] and lo[1] < 0 < hi[1]  # the origin lies over the shoe
         assert hi[2] == pytest.approx(0.0, abs=1e-9)  # the opening is at z = 0

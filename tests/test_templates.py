@@ -17,8 +17,9 @@ from tests.meshes import blob
 from tests.scans import scan_of
 from twin.cell import load_cell
 from twin.errors import ConfigError, UnknownName
+from twin.optimiser.tasks import path_task, tool_contact
 from twin.paths import ProjectedPath, resample_polyline, rpy_matrix
-from twin.shoes import MeshFitError, cached_last, registered_mesh
+from twin.shoes import MeshFitError, cached_last, registered_mesh, shoe_mesh
 from twin.templates import (
     Template,
     TemplateMissError,
@@ -45,11 +46,16 @@ def oxford(cell):
 
 
 
-def check_on_surface(path: ProjectedPath, mesh: trimesh.Trimesh, outward: bool = True) -> None:
+def check_on_surface(path: ProjectedPath, mesh: trimesh.Trimesh, outward: bool = True,
+                     facets: trimesh.Trimesh | None = None) -> None:
+    """The path on `mesh`, its normals unit and facing as the facets of `facets` (default: `mesh`) there."""
     _, dist, tri = trimesh.proximity.closest_point(mesh, path.points)
     assert dist.max() < 1e-3, (path.name, dist.max())
     assert np.allclose(np.linalg.norm(path.normals, axis=1), 1.0)
-    assert np.all(np.einsum("ij,ij->i", path.normals, mesh.face_normals[tri]) > 0.5), path.name
+    if facets is not None:
+        _, _, tri = trimesh.proximity.closest_point(facets, path.points)
+    ref = mesh if facets is None else facets
+    assert np.all(np.einsum("ij,ij->i", path.normals, ref.face_normals[tri]) > 0.5), path.name
     if outward:
         assert not np.any(mesh.contains(path.points + 0.002 * path.normals)), path.name
         assert np.all(mesh.contains(path.points - 0.002 * path.normals)), path.name
@@ -89,6 +95,10 @@ def test_waypoints_lie_near_the_canonical_last(oxford):
         ({"spacing": 0.5}, "spacing"),
         ({"yaw_deg": 270.0}, "yaw_deg"),
         ({"tools": "sponge"}, "tools"),
+        ({"tool_angles_deg": {"grinder": [0.0, 10.0, 0.0]}}, "grinder"),
+        ({"tool_angles_deg": {"spray-gun": [0.0, 10.0]}}, "three angles"),
+        ({"tool_angles_deg": {"spray-gun": [0.0, 200.0, 0.0]}}, "three angles"),
+        ({"tool_angles_deg": [0.0, 10.0, 0.0]}, "tool_angles_deg"),
     ],
 )
 def test_bad_templates_are_config_errors(oxford, change, words):
@@ -190,7 +200,9 @@ def test_project_all_on_a_user_mesh_file(cell, oxford, tmp_path):
     mesh = registered_mesh(oxford, 42, path).mesh
     for name, p in right.items():
         assert p.coverage >= 0.95, (name, p.coverage)
-        check_on_surface(p, mesh)
+        # the noisy scan's own facets are no normal oracle near the toe's tip (0.2 mm noise on facets 0.2 mm
+        # wide there tilts them by up to 66 degrees): the noise-free last the scan was made from is
+        check_on_surface(p, mesh, facets=cached_last(oxford, 42))
         assert np.allclose(left[name].points, p.points * MIRROR)
         # the registered scan is the last within its bumps: so are the paths on it
         d = np.linalg.norm(on_last[name].points[:, None, :] - p.points[None, :, :], axis=2).min(axis=1)
@@ -253,6 +265,26 @@ def test_orientation_offsets_turn_the_tool(cell, roll, pitch, yaw):
     expected = np.cos(np.radians(roll)) * np.cos(np.radians(pitch))  # yaw turns about the axis only
     assert np.allclose(cos_tilt, expected, atol=1e-9)
     assert np.allclose(rpy_matrix(roll, pitch, yaw)[2, 2], expected)
+
+
+def test_a_tools_own_angles_turn_that_tool_only(cell):
+    """The sneaker's toe: the gun at its own pitch (-30 degrees in sneaker.toml), the sponge and the felts along
+    the normal. The oracle: the angle between each task's pressing axis and the mesh's surface normal there,
+    and the pitch read from the raw file; on the left shoe the same (pitch survives the mirror)."""
+    import tomllib
+
+    raw = tomllib.loads((Path(__file__).resolve().parent.parent / "config/shoes/sneaker.toml").read_text())
+    pitch = raw["templates"]["toe"]["tool_angles_deg"]["spray-gun"][1]
+    assert pitch != 0.0
+    for side in ("right", "left"):
+        toe = project_all(cell, "sneaker", 42, side, names=["toe"])["toe"]
+        mesh = shoe_mesh(cell, "sneaker", 42, side)
+        _, _, tri = trimesh.proximity.closest_point(mesh, toe.points)
+        n = mesh.face_normals[tri]
+        for tool, want in (("spray-gun", abs(pitch)), ("sponge", 0.0), ("hard-brush", 0.0)):
+            task = path_task(cell, toe, tool_contact(cell, tool, 0.0), "paper")
+            off = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", -task.axes, n), -1.0, 1.0)))
+            assert np.all(np.abs(off - want) < 4.0), (side, tool, off.min(), off.max())  # facets within 4 of smooth
 
 
 def test_yaw_turns_about_the_normal(cell):

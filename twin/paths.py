@@ -79,6 +79,7 @@ class ProjectedPath:
     coverage: float
     orientation_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tools: tuple[str, ...] = field(default=())  # the tools the template suits
+    tool_rpy_deg: tuple[tuple[str, tuple[float, float, float]], ...] = field(default=())  # (tool, angles) overrides
 
     def __post_init__(self) -> None:
         for name in ("points", "normals"):
@@ -97,18 +98,28 @@ class ProjectedPath:
         """The path's length along its points [m]."""
         return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
 
-    def frames(self) -> np.ndarray:
-        """(N, 3, 3) rotations in the shoe frame: column z the normal turned by the offsets,
-        x the path direction in the tangent plane (see `path_frames`)."""
-        return path_frames(self.points, self.normals, self.orientation_rpy_deg)
+    def rpy_for(self, tool: str | None) -> tuple[float, float, float]:
+        """The (roll, pitch, yaw) [deg] the template gives `tool` (its own angles where it has them)."""
+        return dict(self.tool_rpy_deg).get(tool, self.orientation_rpy_deg) if tool else self.orientation_rpy_deg
+
+    def frames(self, tool: str | None = None) -> np.ndarray:
+        """(N, 3, 3) rotations in the shoe frame: column z the normal turned by the template's angles
+        (`tool`'s own where the template has them), x the path direction in the tangent plane
+        (see `path_frames`)."""
+        return path_frames(self.points, self.normals, self.rpy_for(tool))
 
     def mirrored(self) -> ProjectedPath:
         """The same path on the mirror shoe (y -> -y); roll and yaw change sign so that the
         tool turns as the mirror image of the original (`frames` mirrors too)."""
         m = np.array([1.0, -1.0, 1.0])
-        r, p, y = self.orientation_rpy_deg
+
+        def mirror(rpy: tuple[float, float, float]) -> tuple[float, float, float]:
+            r, p, y = rpy
+            return (0.0 - r, p, 0.0 - y)
+
         return ProjectedPath(
-            self.name, self.points * m, self.normals * m, self.spacing, self.coverage, (0.0 - r, p, 0.0 - y), self.tools
+            self.name, self.points * m, self.normals * m, self.spacing, self.coverage,
+            mirror(self.orientation_rpy_deg), self.tools, tuple((t, mirror(a)) for t, a in self.tool_rpy_deg),
         )
 
     def to_dict(self) -> dict:
@@ -118,6 +129,7 @@ class ProjectedPath:
             "coverage": self.coverage,
             "arc_length": self.arc_length(),
             "orientation_rpy_deg": list(self.orientation_rpy_deg),
+            "tool_rpy_deg": {t: list(a) for t, a in self.tool_rpy_deg},
             "tools": list(self.tools),
             "points": self.points.tolist(),
             "normals": self.normals.tolist(),

@@ -89,6 +89,7 @@ class Template:
     orientation_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_offset: float = DEFAULT_MAX_OFFSET
     description: str = ""
+    tool_rpy_deg: tuple[tuple[str, tuple[float, float, float]], ...] = ()  # a tool's own angles, where they differ
 
     @classmethod
     def from_table(cls, name: str, t: Mapping[str, Any], where: str) -> Template:
@@ -115,7 +116,26 @@ class Template:
         if any(abs(a) > 180.0 for a in rpy):
             raise ConfigError(where, "roll_deg, pitch_deg and yaw_deg must lie between -180 and 180")
         pts.flags.writeable = False
-        return cls(name, pts, tuple(tools), spacing, rpy, max_offset, str(t.get("description", "")))  # type: ignore[arg-type]
+        return cls(name, pts, tuple(tools), spacing, rpy, max_offset, str(t.get("description", "")),  # type: ignore[arg-type]
+                   _tool_angles(t.get("tool_angles_deg", {}), tuple(tools), where))
+
+
+def _tool_angles(raw: Any, tools: tuple[str, ...], where: str) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+    """`tool_angles_deg = { spray-gun = [roll, pitch, yaw] }`: a tool's own angles on this template."""
+    if not isinstance(raw, Mapping):
+        raise ConfigError(where, "'tool_angles_deg' must be a table { tool = [roll, pitch, yaw] }")
+    out = []
+    for tool, angles in raw.items():
+        if tool not in tools:
+            raise ConfigError(where, f"'tool_angles_deg' names {tool!r}, not among the template's tools {list(tools)}")
+        try:
+            rpy = tuple(float(a) for a in angles)
+        except (TypeError, ValueError):
+            raise ConfigError(where, f"'tool_angles_deg.{tool}' must be [roll, pitch, yaw] in degrees") from None
+        if len(rpy) != 3 or any(abs(a) > 180.0 for a in rpy):
+            raise ConfigError(where, f"'tool_angles_deg.{tool}' must be three angles between -180 and 180")
+        out.append((str(tool), rpy))
+    return tuple(out)  # type: ignore[return-value]
 
 
 def load_templates(model_table: Mapping[str, Any]) -> dict[str, Template]:
@@ -237,6 +257,7 @@ def project(template: Template, mesh: trimesh.Trimesh, canonical_mesh: trimesh.T
         coverage=float(hit.mean()),
         orientation_rpy_deg=template.orientation_rpy_deg,
         tools=template.tools,
+        tool_rpy_deg=template.tool_rpy_deg,
     )
 
 

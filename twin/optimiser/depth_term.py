@@ -37,6 +37,7 @@ __all__ = ["DepthTerm", "DepthState"]
 MARGIN_M = 0.0004  # [m] the term acts beyond the pressing depth + this (the check allows 1 mm)
 SPONGE_MARGIN_M = 0.0002  # [m] the same on the sponge: its deepest point may lie on the face's rim, between vertices
 SCALE_M = 0.001  # [m] a residual of one scale weighs like one unit of the other criteria
+_FRONT_SLACK_M = 0.0001  # [m] vertices this little behind the plane that bounds the candidates are kept
 
 
 @dataclass(frozen=True)
@@ -64,13 +65,30 @@ class DepthTerm:
         else:  # a vertex deeper than the allowance lies within the chord the felt cuts there, across its width
             depth = self.allowed + 0.01
             reach = float(np.hypot(self.half + 0.01, np.sqrt(max(2.0 * self.radius * depth, 0.0)) + 0.01))
-        near = tree.query_ball_point(task.points[self.points], reach)
+        near = [self._in_front(task, i, np.asarray(x, dtype=int))
+                for i, x in zip(self.points, tree.query_ball_point(task.points[self.points], reach), strict=True)]
         k = max((len(x) for x in near), default=0)
         self.index = np.zeros((len(self.points), max(k, 1)), dtype=int)
         self.valid = np.zeros((len(self.points), max(k, 1)), dtype=bool)
         for i, x in enumerate(near):
             self.index[i, : len(x)] = x
             self.valid[i, : len(x)] = True
+
+    def _in_front(self, task: PathTask, i: int, idx: np.ndarray) -> np.ndarray:
+        """Those of the vertices `idx` that can lie deeper in the tool than allowed at path point i.
+
+        Both the felt's axis and the sponge's face lie beyond the target along the tool's z, which
+        keeps within the step's tolerance of the template's direction n: a vertex lies deeper than
+        the pressing depth only if it stands out of the target's plane across that z, which needs
+        h cos(tol) + rho sin(tol) > 0 (h its height along n, rho its distance off n). The others
+        can never become the deepest candidate, at any pose the optimiser may take.
+        """
+        rel = self.vertices[idx] - task.points[i]
+        n = task.normals[i]
+        h = rel @ n
+        rho = np.sqrt(np.maximum(np.einsum("kc,kc->k", rel, rel) - h**2, 0.0))
+        tol = min(float(task.tolerance_rad), np.pi / 2)
+        return idx[h * np.cos(tol) + rho * np.sin(tol) > -_FRONT_SLACK_M]
 
     def measure(self, task: PathTask, T_base_shoe: np.ndarray) -> DepthState:
         """The residuals and the deepest candidates at the shoe's poses (N, 4, 4); 0 off `points`."""

@@ -319,13 +319,13 @@ def path_task(
     tolerance_deg: float = 0.0,
 ) -> PathTask:
     """The task of running `path` on `tool` with a method's free parameters."""
-    roll, pitch, yaw = path.orientation_rpy_deg
+    roll, pitch, yaw = path.rpy_for(tool.name)
     if tool.is_roller and (roll or pitch):
         # a felt roller presses along the normal (a tilted axis digs its edge into the shoe): only the yaw,
         # the felt's direction across the path, applies; the template's tilt is for the sponge and the gun
         R = path_frames(path.points, path.normals, (0.0, 0.0, yaw))
     else:
-        R = path.frames()  # z the (turned) outward normal, x along the travel
+        R = path.frames(tool.name)  # z the (turned) outward normal, x along the travel
     flip = np.diag([-1.0, 1.0, -1.0])
     free = np.zeros(N_PARAMS, dtype=bool)
     lower = np.zeros(N_PARAMS)

@@ -85,8 +85,8 @@ class LastParams:
             toe_round=float(table.get("toe_round", 0.12)),
             exponent_top=number_or_prof("exponent_top", 2.4),
             exponent_bottom=number_or_prof("exponent_bottom", 4.0),
-            rings=int(table.get("rings", 60)),
-            around=int(table.get("around", 48)),
+            rings=int(table.get("rings", 160)),
+            around=int(table.get("around", 64)),
         )
         if not (0 < p.heel_round < 0.5 and 0 < p.toe_round < 0.5):
             raise ConfigError(where, "heel_round and toe_round must lie between 0 and 0.5")
