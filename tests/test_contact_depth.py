@@ -54,9 +54,54 @@ def _pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T
 
 
-def _facing_sponge(n: np.ndarray) -> np.ndarray:
-    """A shoe's rotation, in reach at the sponge, whose z points into the sponge's face."""
-    return _frame(n) @ fk_oracle.rot("x", math.pi)
+# At the sponge the test meshes sit where a shoe's toe would (this far from the shoe's origin, its frame):
+# a mesh at the origin itself would put the flange beside the robot's base, out of reach.
+TOE = np.array([0.20, 0.0, -0.05])
+
+
+def _toe_held(mesh: trimesh.Trimesh, T_base_mesh: np.ndarray) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """`mesh` moved to `TOE` in the shoe's frame and the shoe's pose that leaves it at `T_base_mesh`."""
+    shifted = mesh.copy()
+    shifted.apply_translation(TOE)
+    T = np.eye(4)
+    T[:3, 3] = -TOE
+    return shifted, T_base_mesh @ T
+
+
+def _sponge_frame(cell: Cell, robot: Robot) -> np.ndarray:
+    """A rotation whose z is the sponge's face normal, turned about it and with the shoe's z along or against
+    it, so that a shoe whose toe is at the face is in reach (`_facing_sponge`, `_toe_held`). The face is round
+    and the meshes these tests press (a sphere, a box, a plane through its centre) are symmetric: neither
+    changes a depth."""
+    g = fk_oracle.tool_geometry("sponge")
+    n = g["axis"] / np.linalg.norm(g["axis"])
+    around = [g["centre"] + d for d in (np.zeros(3), *(0.05 * e for e in np.vstack([np.eye(3), -np.eye(3)])))]
+    for flip in (math.pi, 0.0):
+        for turn in np.radians(np.arange(0.0, 360.0, 30.0)):
+            R = _frame(n) @ fk_oracle.rot("z", turn) @ fk_oracle.rot("x", flip)
+            for tilt in (0.0, math.radians(8.0)):  # the tilted plane's pose too
+                if not all(_reachable(cell, robot, _toe_held(SPHERE, _pose(R @ fk_oracle.rot("y", tilt), p))[1])
+                           for p in around):  # the tests' poses lie within 5 cm of the face's centre
+                    break
+            else:
+                return R @ fk_oracle.rot("x", math.pi)  # so that `_facing_sponge` gives R
+    raise AssertionError("no shoe at the sponge is in reach")
+
+
+def _reachable(cell: Cell, robot: Robot, T_base_shoe: np.ndarray) -> bool:
+    T_flange = T_base_shoe @ np.linalg.inv(cell.T_flange_shoe())
+    return robot.ik_nearest(T_flange, np.radians([0.0, 10.0, 10.0, 0.0, 30.0, 0.0])) is not None
+
+
+def _facing_sponge(F: np.ndarray) -> np.ndarray:
+    """The shoe's rotation at the sponge, its z along the face's normal (F: `_sponge_frame`)."""
+    return F @ fk_oracle.rot("x", math.pi)
+
+
+def _sponge_depth(cell: Cell, robot: Robot, mesh: trimesh.Trimesh, T_base_mesh: np.ndarray) -> float:
+    """[mm] `_depth` on the sponge of `mesh` placed at `T_base_mesh`, held as a shoe's toe."""
+    held, T = _toe_held(mesh, T_base_mesh)
+    return _depth(cell, robot, "sponge", held, T)
 
 
 def _frame(z: np.ndarray) -> np.ndarray:
@@ -93,9 +138,10 @@ def test_a_sphere_pressed_into_the_sponge(cell: Cell, robot: Robot) -> None:
     g = fk_oracle.tool_geometry("sponge")
     rho, delta = 0.03, 0.002
     n = g["axis"] / np.linalg.norm(g["axis"])
-    side = _frame(n)[:, 0]
-    centre = g["centre"] + (rho - delta) * n + 0.02 * side  # within the disc, off its centre
-    got = _depth(cell, robot, "sponge", SPHERE, _pose(_facing_sponge(n), centre)) / 1000.0
+    F = _sponge_frame(cell, robot)
+    side = F[:, 0]
+    centre = g["centre"] + (rho - delta) * n + 0.5 * g["radius"] * side  # within the disc, off its centre
+    got = _sponge_depth(cell, robot, SPHERE, _pose(_facing_sponge(F), centre)) / 1000.0
     assert delta - _faceting(SPHERE, rho) - 1e-6 <= got <= delta + 1e-6
 
 
@@ -103,26 +149,26 @@ def test_a_sphere_beyond_the_sponges_rim_lies_deepest_on_it(cell: Cell, robot: R
     g = fk_oracle.tool_geometry("sponge")
     rho, r = 0.03, g["radius"]
     n = g["axis"] / np.linalg.norm(g["axis"])
-    side = _frame(n)[:, 0]
+    F = _sponge_frame(cell, robot)
+    side = F[:, 0]
     e, d_c = r + 0.015, -0.02  # the centre 15 mm beyond the rim, 20 mm in front of the face
     centre = g["centre"] - d_c * n + e * side
     want = d_c + math.sqrt(rho**2 - (e - r) ** 2)
     assert 0.0 < want < rho + d_c - 0.001  # the rim, not the sphere's deepest point
-    got = _depth(cell, robot, "sponge", SPHERE, _pose(_facing_sponge(n), centre)) / 1000.0
+    got = _sponge_depth(cell, robot, SPHERE, _pose(_facing_sponge(F), centre)) / 1000.0
     assert want - _faceting(SPHERE, rho) - 1e-6 <= got <= want + 1e-6
 
 
 def test_a_tilted_plane_far_outside_the_disc_lies_deepest_on_the_rim(cell: Cell, robot: Robot) -> None:
     g = fk_oracle.tool_geometry("sponge")
     r, theta = g["radius"], math.radians(8.0)
-    n = g["axis"] / np.linalg.norm(g["axis"])
-    F = _frame(n)
+    F = _sponge_frame(cell, robot)
     # a square 0.4 m across in the shoe frame's xy plane (two triangles), its normal the shoe's z
     plane = trimesh.Trimesh([[-0.2, -0.2, 0.0], [0.2, -0.2, 0.0], [0.2, 0.2, 0.0], [-0.2, 0.2, 0.0]],
                             [[0, 1, 2], [0, 2, 3]], process=False)
     # through the face's centre, turned theta about the face's y: its z towards the tool's face is -n tilted
     R = F @ fk_oracle.rot("y", theta) @ fk_oracle.rot("x", math.pi)  # as `_facing_sponge`, tilted
-    got = _depth(cell, robot, "sponge", plane, _pose(R, g["centre"])) / 1000.0
+    got = _sponge_depth(cell, robot, plane, _pose(R, g["centre"])) / 1000.0
     assert got == pytest.approx(r * math.tan(theta), abs=1e-9)
 
 
@@ -130,10 +176,10 @@ def test_a_box_pressed_flat_and_one_through_the_foam(cell: Cell, robot: Robot) -
     g = fk_oracle.tool_geometry("sponge")
     n = g["axis"] / np.linalg.norm(g["axis"])
     box = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
-    R = _facing_sponge(n)
-    flat = _depth(cell, robot, "sponge", box, _pose(R, g["centre"] + (0.025 - 0.003) * n)) / 1000.0
+    R = _facing_sponge(_sponge_frame(cell, robot))
+    flat = _sponge_depth(cell, robot, box, _pose(R, g["centre"] + (0.025 - 0.003) * n)) / 1000.0
     assert flat == pytest.approx(0.003, abs=1e-9)
-    through = _depth(cell, robot, "sponge", box, _pose(R, g["centre"] + (0.025 - 0.047) * n)) / 1000.0
+    through = _sponge_depth(cell, robot, box, _pose(R, g["centre"] + (0.025 - 0.047) * n)) / 1000.0
     assert through == pytest.approx(0.040, abs=1e-9)  # no deeper than the 40 mm of foam
 
 

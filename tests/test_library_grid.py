@@ -28,18 +28,12 @@ pytestmark = pytest.mark.slow
 
 SIZES = (35.0, 38.5, 42.0, 45.5, 48.0)
 SIDES = ("left", "right")
-# (model, tool, path) the optimiser finds infeasible on some sizes or sides, and the constraint it names there:
-# - the sneaker's blunt, high toe box puts the forearm past joint 3's limit on the sponge (every size and
-#   side; tilting the template lets the flat face dig 1.4 to 4.7 mm too deep instead). The gun sprays it from
-#   its own pitch (`tool_angles_deg` in sneaker.toml) and is no longer listed;
-# - the quarter on the sponge, the sneaker's (35 right, 48) and the ankle boot's (35 and 48 left): the flat
-#   face meets its side up to 0.7 mm deeper than the 1 mm allowed, a larger tilt (15 deg) does not help.
-# The soft felt's heel at size 48 is no longer listed: the motor is 0.24 m long (config/cell.toml).
-KNOWN_INFEASIBLE = {
-    ("sneaker", "sponge", "toe"): ("limit", "joint_3"),
-    ("sneaker", "sponge", "quarter"): ("collision", "sponge's face"),
-    ("ankle-boot", "sponge", "quarter"): ("collision", "sponge's face"),
-}
+# (model, tool, path) the optimiser finds infeasible on some sizes or sides, and the constraint it names there.
+# None today: the sneaker's toe on the sponge (joint 3 past its limit at every size) went with the sponge 0.90 m
+# high, the quarter on the sponge (up to 1.3 mm too deep on the sneaker and the ankle boot) with a 40 mm face,
+# the soft felt's heels at 48 (3 mm from the motor) with a 0.24 m motor, the sneaker's toe on the gun with the
+# gun's own pitch (`tool_angles_deg`). A path listed here must fail for the reason given, wherever it fails.
+KNOWN_INFEASIBLE: dict[tuple[str, str, str], tuple[str, str]] = {}
 
 
 def _library_steps(cell: Cell, model: str, size: float, side: str) -> tuple[list[StepSpec], dict]:
@@ -82,5 +76,3 @@ def test_the_library_is_feasible_and_verified_on_every_size_and_side(cell: Cell,
                     failures.append(f"{model} {size:g} {side} {r.tool} {path} ({', '.join(users[(i, path)])}): "
                                     f"{r.reason}")
     assert not failures, "\n".join(failures)
-    if model == "sneaker":  # its toe is out of reach on the sponge at every size and side
-        assert sum(p == "toe" for *_x, p in known_seen) == len(SIZES) * len(SIDES)

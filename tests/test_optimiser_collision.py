@@ -59,15 +59,25 @@ def test_distance_gradients_batched_pinocchio_and_finite_differences_agree(model
     assert len(contacts) >= 5
     G = model.gradients(frames, contacts)
     h = 1e-4  # fcl's GJK is good to ~1e-6 m: a step of 1e-6 rad turns that into O(1) noise (cylinder against a box)
+    judged = 0
     for c, g in zip(contacts[:8], G[:8], strict=False):
         np.testing.assert_allclose(g, model.distance_gradient(Q[c.point], c), atol=1e-12)
-        fd = []
+        d0 = model.distance(model.body_poses(kin.frames(Q[c.point][None])), c.pair, 0).distance
+        fd, noise = [], []
         for e in np.eye(6):
             dp = model.distance(model.body_poses(kin.frames((Q[c.point] + h * e)[None])), c.pair, 0).distance
             dm = model.distance(model.body_poses(kin.frames((Q[c.point] - h * e)[None])), c.pair, 0).distance
             fd.append((dp - dm) / (2 * h))
-        # fcl's nearest points come from GJK (tolerance ~1e-6 m): the direction is good to a few per mille
-        np.testing.assert_allclose(g, fd, atol=0.01 * np.linalg.norm(fd) + 1e-6)
+            noise.append(abs(dp - 2.0 * d0 + dm) / h)  # h d'' where the distance is smooth: ~1e-4 here
+        tol = 0.01 * np.linalg.norm(fd) + 1e-6  # fcl's nearest points come from GJK: the direction to a few per mille
+        if max(noise) > tol:
+            # the oracle cannot resolve the tolerance here, whatever the gradient: GJK between two cylinders
+            # returns distances that jump (the forearm against the motor: 0.43 mm above both neighbours at
+            # +-1e-4 rad; the flange against it: a second difference of 1.1e-6 m)
+            continue
+        judged += 1
+        np.testing.assert_allclose(g, fd, atol=tol)
+    assert judged >= 5
 
 
 def test_memory_skips_fcl_without_losing_a_contact(model: CollisionModel, robot: Robot) -> None:
