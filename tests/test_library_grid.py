@@ -5,14 +5,19 @@ The library's contact steps are gathered per shoe (a path run on the same tool w
 tolerance is optimised once: plans share them), optimised as the service does (`steps_from_plan`: each
 step's tolerance; the taught home as the seed), held to the contract's check with pinocchio's kinematics
 (`check_report`) and replayed in the twin (`verify_in_twin`: the shoe within 1 mm of the pressing depth at
-every point, nothing else touched). The paths the geometry forbids today on some sizes or sides are listed
-with the constraint that binds them: where one of them fails it must fail for that reason; any other
-infeasible path, any problem the twin finds, fails the test.
+every point, nothing else touched). Any infeasible path, any breach of the check, any problem the twin
+finds fails the test. The 30 shoes are spread over the machine's cores (spawned processes: each its own
+cell, robot, fcl objects and PyBullet world, as the service's planning pool has them).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from itertools import repeat
 
 import pytest
 
@@ -20,7 +25,7 @@ from plant_bridge.commands.optimise import steps_from_plan
 from plant_bridge.plans import PlanContext, PlanLibrary
 from twin.cell import Cell, load_cell
 from twin.optimiser import StepSpec, check_report, optimise_paths, verify_in_twin
-from twin.robot import Robot
+from twin.robot import load_robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
 
@@ -28,12 +33,11 @@ pytestmark = pytest.mark.slow
 
 SIZES = (35.0, 38.5, 42.0, 45.5, 48.0)
 SIDES = ("left", "right")
-# (model, tool, path) the optimiser finds infeasible on some sizes or sides, and the constraint it names there.
-# None today: the sneaker's toe on the sponge (joint 3 past its limit at every size) went with the sponge 0.90 m
-# high, the quarter on the sponge (up to 1.3 mm too deep on the sneaker and the ankle boot) with a 40 mm face,
-# the soft felt's heels at 48 (3 mm from the motor) with a 0.24 m motor, the sneaker's toe on the gun with the
-# gun's own pitch (`tool_angles_deg`). A path listed here must fail for the reason given, wherever it fails.
-KNOWN_INFEASIBLE: dict[tuple[str, str, str], tuple[str, str]] = {}
+# Nothing is listed as forbidden by the geometry any more: the sneaker's toe on the sponge (joint 3 past its
+# limit at every size) went with the sponge 0.90 m high, the quarter on the sponge (up to 1.3 mm too deep on
+# the sneaker and the ankle boot) with a 40 mm face, the soft felt's heels at 48 (3 mm from the motor) with a
+# 0.24 m motor, the sneaker's toe on the gun with the gun's own pitch (`tool_angles_deg`): config/cell.toml
+# and config/shoes/sneaker.toml say why.
 
 
 def _library_steps(cell: Cell, model: str, size: float, side: str) -> tuple[list[StepSpec], dict]:
@@ -54,25 +58,33 @@ def _library_steps(cell: Cell, model: str, size: float, side: str) -> tuple[list
     return out, users
 
 
-@pytest.mark.parametrize("model", sorted(load_cell().shoe_models))
-def test_the_library_is_feasible_and_verified_on_every_size_and_side(cell: Cell, robot: Robot, model: str) -> None:
+def _one_shoe(model: str, size: float, side: str) -> list[str]:
+    """What is wrong with the library on one shoe (empty: every path feasible, checked and verified)."""
+    cell = load_cell()
+    robot = load_robot(cell)
     home = TaughtPositions(cell, robot).q_home  # where the service starts every shoe
-    failures, known_seen = [], []
-    for size in SIZES:
-        for side in SIDES:
-            steps, users = _library_steps(cell, model, size, side)
-            program = optimise_paths(cell, robot, model, size, side, steps, q_seed=home)
-            assert check_report(program.report, robot) == [], (model, size, side)
-            mesh = shoe_mesh(cell, model, size, side)
-            verification = verify_in_twin(cell, robot, program, mesh)
-            assert verification.ok, (model, size, side, verification.problems[:5])
-            for (i, path), r in program.paths.items():
-                known = KNOWN_INFEASIBLE.get((model, r.tool, path))
-                if known is not None and not r.feasible:
-                    constraint, what = known
-                    assert f": {constraint}: " in r.reason and what in r.reason, r.reason
-                    known_seen.append((size, side, r.tool, path))
-                elif not r.feasible:
-                    failures.append(f"{model} {size:g} {side} {r.tool} {path} ({', '.join(users[(i, path)])}): "
-                                    f"{r.reason}")
+    steps, users = _library_steps(cell, model, size, side)
+    program = optimise_paths(cell, robot, model, size, side, steps, q_seed=home)
+    shoe = f"{model} {size:g} {side}"
+    out = [f"{shoe}: the contract's check: {b}" for b in check_report(program.report, robot)]
+    verification = verify_in_twin(cell, robot, program, shoe_mesh(cell, model, size, side))
+    out += [f"{shoe}: the twin: {p}" for p in verification.problems[:5]]
+    for (i, path), r in program.paths.items():
+        if not r.feasible:
+            out.append(f"{shoe} {r.tool} {path} ({', '.join(users[(i, path)])}): {r.reason}")
+    return out
+
+
+@pytest.fixture(scope="module")
+def pool() -> Iterator[ProcessPoolExecutor]:
+    workers = max(1, min(len(os.sched_getaffinity(0)), len(SIZES) * len(SIDES)))
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as executor:
+        yield executor
+
+
+@pytest.mark.parametrize("model", sorted(load_cell().shoe_models))
+def test_the_library_is_feasible_and_verified_on_every_size_and_side(pool: ProcessPoolExecutor, model: str) -> None:
+    shoes = [(size, side) for size in SIZES for side in SIDES]
+    found = pool.map(_one_shoe, repeat(model), [s for s, _ in shoes], [d for _, d in shoes])
+    failures = [line for lines in found for line in lines]
     assert not failures, "\n".join(failures)

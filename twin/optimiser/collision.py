@@ -46,9 +46,18 @@ class DistanceMemory:
     """
 
     def __init__(self) -> None:
-        self.distance: dict[int, np.ndarray] = {}
-        self.centres: dict[int, np.ndarray] = {}
-        self.rotation: dict[int, np.ndarray] = {}
+        self.groups: dict[int, _MoverMemory] = {}  # by moving body: its pairs with static bodies
+
+
+@dataclass
+class _MoverMemory:
+    """One moving body's memory against its static partners, a row a pair: (K, N) distances (NaN: not
+    measured), (K, N, S, 3) its cover spheres' centres and (K, N, 3, 3) its rotation when each was measured."""
+
+    pairs: np.ndarray  # (K,)
+    distance: np.ndarray
+    centres: np.ndarray
+    rotation: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -305,23 +314,28 @@ class CollisionModel:
             return []
         lb = self.lower_bounds(poses, pairs)
         static = self.pairs[pairs, 1] >= self.n_moving
+        row: dict[int, tuple[_MoverMemory, int]] = {}  # a static column's memory and its row there
         if memory is not None:
-            for col in np.flatnonzero(static):
-                k = int(pairs[col])
-                a = int(self.pairs[k, 0])
-                c, r = poses.centres(a)
-                P = poses[a]
+            movers_static = self.pairs[pairs, 0]
+            for a in np.unique(movers_static[static]):
+                cols = np.flatnonzero(static & (movers_static == a))
+                keys = pairs[cols]
+                c, r = poses.centres(int(a))
+                P = poses[int(a)]
                 assert P is not None
-                if k in memory.distance:
-                    dc = np.linalg.norm(c - memory.centres[k], axis=2).max(axis=1)
-                    cos = (np.einsum("nij,nij->n", P[:, :3, :3], memory.rotation[k]) - 1.0) / 2.0
-                    moved = dc + float(r.max()) * np.arccos(np.clip(cos, -1.0, 1.0))
-                    known = memory.distance[k] - moved
-                    lb[:, col] = np.maximum(lb[:, col], np.where(np.isnan(known), -np.inf, known))
+                mem = memory.groups.get(int(a))
+                if mem is None or not np.array_equal(mem.pairs, keys) or mem.distance.shape[1] != len(c):
+                    mem = memory.groups[int(a)] = _MoverMemory(
+                        keys.copy(), np.full((len(keys), len(c)), np.nan),
+                        np.repeat(c[None], len(keys), axis=0), np.repeat(P[None, :, :3, :3], len(keys), axis=0))
                 else:
-                    memory.distance[k] = np.full(len(c), np.nan)
-                    memory.centres[k] = c.copy()
-                    memory.rotation[k] = P[:, :3, :3].copy()
+                    dc = np.linalg.norm(c[None] - mem.centres, axis=3).max(axis=2)  # (K, N)
+                    cos = (np.einsum("nij,knij->kn", P[:, :3, :3], mem.rotation) - 1.0) / 2.0
+                    moved = dc + float(r.max()) * np.arccos(np.clip(cos, -1.0, 1.0))
+                    known = mem.distance - moved
+                    lb[:, cols] = np.maximum(lb[:, cols], np.where(np.isnan(known), -np.inf, known).T)
+                for j, col in enumerate(cols):
+                    row[int(col)] = (mem, j)
         out: list[Contact] = []
         movers = self.pairs[pairs, 0]
         for a in np.unique(movers):
@@ -335,11 +349,12 @@ class CollisionModel:
                     col = int(cols[j])
                     k = int(pairs[col])
                     cn = self.distance(poses, k, int(i))
-                    if memory is not None and static[col]:
+                    if col in row:
+                        mem, j = row[col]
                         P = poses[int(a)]
-                        memory.distance[k][i] = cn.distance
-                        memory.centres[k][i] = poses.centres(int(a))[0][i]
-                        memory.rotation[k][i] = P[i, :3, :3]  # type: ignore[index]
+                        mem.distance[j, i] = cn.distance
+                        mem.centres[j, i] = poses.centres(int(a))[0][i]
+                        mem.rotation[j, i] = P[i, :3, :3]  # type: ignore[index]
                     if cn.distance < (best.distance if best is not None else within):
                         best = cn
                 if best is not None:

@@ -73,6 +73,7 @@ class Gains:
     max_joint_step_rad: float = 0.6  # more between neighbouring points is a jump (a branch flip)
     candidate_margin: float = 0.12  # [m] pairs whose swept boxes stay further than this are left out
     obstacle_points: int = 100  # eq. 4 is evaluated on at most this many points of a path while iterating
+    obstacle_spacing_m: float = 0.004  # [m] and on points about this far apart (every k-th of a denser path)
     depth_points: int = 40  # the tool-depth criterion on at most this many (the final check measures every one)
 
 
@@ -306,15 +307,18 @@ class Solver:
     ) -> tuple[PathState | None, int]:
         """Levenberg-Marquardt on the criteria from s0; returns the final state and the iterations.
 
-        Obstacle distances are taken on `obstacle_points` points spread along the path
-        and on `extra_points` (where an earlier check found a collision); the final
-        check (`twin.optimiser.feasibility`) measures every point.
+        Obstacle distances are taken on at most `obstacle_points` points spread along the
+        path, about `obstacle_spacing_m` apart, and on `extra_points` (where an earlier
+        check found a collision); the final check (`twin.optimiser.feasibility`) measures
+        every point.
         """
         g = self.gains
         self.memory = DistanceMemory()  # distances of this path only
         n = len(task)
-        if n > g.obstacle_points:
-            idx = np.round(np.linspace(0, n - 1, g.obstacle_points)).astype(int)
+        step = max(1, int(g.obstacle_spacing_m // task.spacing)) if task.spacing > 0.0 else 1
+        m = min(g.obstacle_points, (n - 1) // step + 1)  # distances vary over the bodies' size, not the points'
+        if m < n:
+            idx = np.round(np.linspace(0, n - 1, m)).astype(int)
             self.obstacle_index = np.unique(np.concatenate([idx, np.asarray(extra_points, dtype=int)]))
         else:
             self.obstacle_index = None
