@@ -221,7 +221,7 @@ class CollisionModel:
         return poses.centres(body)
 
     def _static_distances(self, c: np.ndarray, r: np.ndarray, statics: np.ndarray) -> np.ndarray:
-        """(N, len(statics)) min over a body's cover spheres (N, S, 3) of the distance to each static body."""
+        """(N, S, len(statics)) each cover sphere's (N, S, 3 centres, S radii) distance to each static body."""
         k = statics - self.n_moving
         R, p, half = self._static_R[k], self._static_p[k], self._static_half[k]
         local = np.tensordot(c, R, axes=([2], [1])) - np.einsum("bi,bij->bj", p, R)[None, None]
@@ -234,24 +234,32 @@ class CollisionModel:
             radial = np.maximum(np.hypot(lc[..., 0], lc[..., 1]) - hc[:, 0], 0.0)
             axial = np.maximum(np.abs(lc[..., 2]) - hc[:, 1], 0.0)
             d[:, :, ~box] = np.hypot(radial, axial)
-        return np.min(d - r[None, :, None], axis=1)
+        return d - r[None, :, None]
 
     def lower_bounds(self, poses: BodyPoses, pairs: np.ndarray | None = None) -> np.ndarray:
-        """(N, P) lower bounds of every pair's distance at every point (cheap, numpy)."""
+        """(N, P) lower bounds of every pair's distance at every point (cheap, numpy).
+
+        Against the static bodies all moving bodies' cover spheres go through one pass (the
+        least over a body's spheres, `np.minimum.reduceat`); moving pairs sphere against sphere.
+        """
         idx = np.arange(len(self.pairs)) if pairs is None else np.asarray(pairs, dtype=int)
         out = np.empty((poses.n, len(idx)))
         a_all, b_all = self.pairs[idx, 0], self.pairs[idx, 1]
-        for a in np.unique(a_all):
-            ca, ra = poses.centres(int(a))
-            cols = np.flatnonzero(a_all == a)
-            static = cols[b_all[cols] >= self.n_moving]
-            if len(static):
-                out[:, static] = self._static_distances(ca, ra, b_all[static])
-            for col in cols[b_all[cols] < self.n_moving]:
-                cb, rb = poses.centres(int(b_all[col]))
-                d = np.linalg.norm(ca[:, :, None, :] - cb[:, None, :, :], axis=-1)
-                d -= ra[None, :, None] + rb[None, None, :]
-                out[:, col] = d.reshape(poses.n, -1).min(axis=1)
+        static = b_all >= self.n_moving
+        if static.any():
+            movers, statics = np.unique(a_all[static]), np.unique(b_all[static])
+            covers = [poses.centres(int(a)) for a in movers]
+            c = np.concatenate([cv[0] for cv in covers], axis=1)
+            r = np.concatenate([cv[1] for cv in covers])
+            starts = np.cumsum([0] + [len(cv[1]) for cv in covers[:-1]])
+            least = np.minimum.reduceat(self._static_distances(c, r, statics), starts, axis=1)  # (N, A, B)
+            out[:, static] = least[:, np.searchsorted(movers, a_all[static]), np.searchsorted(statics, b_all[static])]
+        for col in np.flatnonzero(~static):
+            ca, ra = poses.centres(int(a_all[col]))
+            cb, rb = poses.centres(int(b_all[col]))
+            d = np.linalg.norm(ca[:, :, None, :] - cb[:, None, :, :], axis=-1)
+            d -= ra[None, :, None] + rb[None, None, :]
+            out[:, col] = d.reshape(poses.n, -1).min(axis=1)
         return out
 
     def swept_bounds(self, poses: BodyPoses) -> tuple[np.ndarray, np.ndarray]:

@@ -65,17 +65,21 @@ class DepthTerm:
         else:  # a vertex deeper than the allowance lies within the chord the felt cuts there, across its width
             depth = self.allowed + 0.01
             reach = float(np.hypot(self.half + 0.01, np.sqrt(max(2.0 * self.radius * depth, 0.0)) + 0.01))
-        near = [self._in_front(task, i, np.asarray(x, dtype=int))
-                for i, x in zip(self.points, tree.query_ball_point(task.points[self.points], reach), strict=True)]
-        k = max((len(x) for x in near), default=0)
-        self.index = np.zeros((len(self.points), max(k, 1)), dtype=int)
-        self.valid = np.zeros((len(self.points), max(k, 1)), dtype=bool)
-        for i, x in enumerate(near):
-            self.index[i, : len(x)] = x
-            self.valid[i, : len(x)] = True
+        pairs = tree.sparse_distance_matrix(cKDTree(task.points[self.points]), reach, output_type="ndarray")
+        order = np.lexsort((pairs["i"], pairs["j"]))  # by path point, then vertex (as query_ball_point sorts)
+        flat, row = pairs["i"][order].astype(int), pairs["j"][order].astype(int)
+        keep = self._in_front(task, self.points[row], flat)
+        flat, row = flat[keep], row[keep]
+        counts = np.bincount(row, minlength=len(self.points))
+        k = max(int(counts.max(initial=0)), 1)
+        col = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)  # place within its row
+        self.index = np.zeros((len(self.points), k), dtype=int)
+        self.valid = np.zeros((len(self.points), k), dtype=bool)
+        self.index[row, col] = flat
+        self.valid[row, col] = True
 
-    def _in_front(self, task: PathTask, i: int, idx: np.ndarray) -> np.ndarray:
-        """Those of the vertices `idx` that can lie deeper in the tool than allowed at path point i.
+    def _in_front(self, task: PathTask, at: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(M,) whether vertex idx[m] can lie deeper in the tool than allowed at path point at[m].
 
         Both the felt's axis and the sponge's face lie beyond the target along the tool's z, which
         keeps within the step's tolerance of the template's direction n: a vertex lies deeper than
@@ -83,12 +87,11 @@ class DepthTerm:
         h cos(tol) + rho sin(tol) > 0 (h its height along n, rho its distance off n). The others
         can never become the deepest candidate, at any pose the optimiser may take.
         """
-        rel = self.vertices[idx] - task.points[i]
-        n = task.normals[i]
-        h = rel @ n
+        rel = self.vertices[idx] - task.points[at]
+        h = np.einsum("kc,kc->k", rel, task.normals[at])
         rho = np.sqrt(np.maximum(np.einsum("kc,kc->k", rel, rel) - h**2, 0.0))
         tol = min(float(task.tolerance_rad), np.pi / 2)
-        return idx[h * np.cos(tol) + rho * np.sin(tol) > -_FRONT_SLACK_M]
+        return h * np.cos(tol) + rho * np.sin(tol) > -_FRONT_SLACK_M
 
     def measure(self, task: PathTask, T_base_shoe: np.ndarray) -> DepthState:
         """The residuals and the deepest candidates at the shoe's poses (N, 4, 4); 0 off `points`."""
