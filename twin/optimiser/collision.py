@@ -322,11 +322,11 @@ class CollisionModel:
             return []
         lb = self.lower_bounds(poses, pairs)
         static = self.pairs[pairs, 1] >= self.n_moving
+        movers = self.pairs[pairs, 0]
         row: dict[int, tuple[_MoverMemory, int]] = {}  # a static column's memory and its row there
         if memory is not None:
-            movers_static = self.pairs[pairs, 0]
-            for a in np.unique(movers_static[static]):
-                cols = np.flatnonzero(static & (movers_static == a))
+            for a in np.unique(movers[static]):
+                cols = np.flatnonzero(static & (movers == a))
                 keys = pairs[cols]
                 c, r = poses.centres(int(a))
                 P = poses[int(a)]
@@ -345,7 +345,6 @@ class CollisionModel:
                 for j, col in enumerate(cols):
                     row[int(col)] = (mem, j)
         out: list[Contact] = []
-        movers = self.pairs[pairs, 0]
         for a in np.unique(movers):
             cols = np.flatnonzero(movers == a)
             sub = lb[:, cols]
