@@ -83,12 +83,16 @@ def tool_surface(cell: Cell, tool: str, radius_mm: float | None = None) -> ToolS
     return None
 
 
-def _in_disc(v: np.ndarray, n: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(depth past the face, within the disc's radius and past the face), both (k, M), of points v (k, M, 3)
-    from the face's centre, n (k, 3) its normal."""
-    depth = -np.einsum("kmc,kc->km", v, n)
-    radial2 = np.einsum("kmc,kmc->km", v, v) - depth**2
-    return depth, (radial2 <= radius * radius) & (depth >= 0.0)
+def _in_disc(
+    p: np.ndarray, c: np.ndarray, n: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(depth past the face, within the disc's radius and past the face, squared distance from the disc's axis),
+    all (k, M), of points p (M, 3) from
+    faces of centres c (k, 3) and normals n (k, 3) (by matrix products, as `penetration._to_segment`)."""
+    depth = np.einsum("kc,kc->k", n, c)[:, None] - n @ p.T
+    v2 = np.einsum("mc,mc->m", p, p)[None] - 2.0 * (c @ p.T) + np.einsum("kc,kc->k", c, c)[:, None]
+    radial2 = v2 - depth**2
+    return depth, (radial2 <= radius * radius) & (depth >= 0.0), radial2
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -153,7 +157,7 @@ def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.nda
         out[k] = 0.0
         if len(idx) == 0:
             continue
-        depth, inside = _in_disc(surface.vertices[idx][None] - c[:, None], n, r)  # (k, M)
+        depth, inside, radial2 = _in_disc(surface.vertices[idx], c, n, r)  # (k, M)
         best = np.max(np.where(inside, depth, 0.0), axis=1, initial=0.0)
         col = surface._col
         col[idx] = np.arange(len(idx))
@@ -163,6 +167,11 @@ def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.nda
         finally:
             col[idx] = -1
         keep = (cc >= 0).all(axis=1)
+        faces, cc = faces[keep], cc[keep]
+        # only a face with a corner deeper than the shallowest point's best can change any best (below), and
+        # only one with a corner within its longest edge of the rim's cylinder can meet the disc
+        near_axis = np.sqrt(np.maximum(radial2.min(axis=0), 0.0))[cc].min(axis=1) <= r + surface.edge_m[faces]
+        keep = near_axis & (depth.max(axis=0)[cc].max(axis=1) > min(float(best.min(initial=0.0)), th))
         faces, cc = faces[keep], cc[keep]
         # linear on a face: one wholly inside is deepest at a corner (counted); one that crosses the rim
         # can hold a point deeper than `best` only if one of its corners is deeper

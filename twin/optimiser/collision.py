@@ -86,7 +86,18 @@ class BodyPoses:
         self.T = T
         self._bodies = bodies
         self._centres: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._rt: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.n = next(P.shape[0] for P in T if P is not None)
+
+    def rotations_translations(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3, 3) rotations and (N, 3) translations of a moving body, contiguous (fcl takes them a point at a
+        time)."""
+        rt = self._rt.get(body)
+        if rt is None:
+            P = self.T[body]
+            assert P is not None
+            rt = self._rt[body] = (np.ascontiguousarray(P[:, :3, :3]), np.ascontiguousarray(P[:, :3, 3]))
+        return rt
 
     def __getitem__(self, body: int) -> np.ndarray | None:
         return self.T[body] if body < len(self.T) else None  # static bodies, also those added since
@@ -154,6 +165,8 @@ class CollisionModel:
         self._static_half = np.array([b.half for b in static])
         self._static_box = np.array([b.kind == "box" for b in static])
         self.pairs = self._pairs()
+        self._pair_bodies = [(int(a), int(b)) for a, b in self.pairs]  # python ints: the exact search's inner loop
+        self._moves = [b.chain > 0 and k < self.n_moving for k, b in enumerate(self.bodies)]
         self._req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._joint_ids = [robot.model.getJointId(n) for n in robot.joint_names]
         self._q_idx = [robot.model.joints[j].idx_q for j in self._joint_ids]
@@ -211,10 +224,6 @@ class CollisionModel:
             out.append(cache[b.parent] @ b.T_parent_body)
         out.extend([None] * (len(self.bodies) - self.n_moving))
         return BodyPoses(out, self.bodies)
-
-    def _pose(self, poses: BodyPoses, body: int, i: int) -> np.ndarray:
-        P = poses[body]
-        return self.bodies[body].T_parent_body if P is None else P[i]
 
     # ------------------------------------------------------------------ bounds
     def _sphere_centres(self, poses: BodyPoses, body: int) -> tuple[np.ndarray, np.ndarray]:
@@ -287,21 +296,23 @@ class CollisionModel:
         return pairs[self.pair_bounds(poses, pairs) < within]
 
     # ------------------------------------------------------------------ exact
-    def _place(self, body: int, T: np.ndarray) -> fcl.CollisionObject:
-        o = self._objects[body]
-        if self.bodies[body].chain > 0:
-            o.setRotation(T[:3, :3])
-            o.setTranslation(T[:3, 3])
-        return o
-
     def distance(self, poses: BodyPoses, pair: int, i: int) -> Contact:
-        a, b = self.pairs[pair]
-        oa = self._place(a, self._pose(poses, a, i))
-        ob = self._place(b, self._pose(poses, b, i))
+        """The exact distance (fcl) of pair `pair` at point `i`, with its nearest points."""
+        a, b = self._pair_bodies[pair]
+        oa = self._objects[a]
+        if self._moves[a]:
+            R, t = poses.rotations_translations(a)
+            oa.setRotation(R[i])
+            oa.setTranslation(t[i])
+        ob = self._objects[b]
+        if self._moves[b]:
+            R, t = poses.rotations_translations(b)
+            ob.setRotation(R[i])
+            ob.setTranslation(t[i])
         res = fcl.DistanceResult()
         d = fcl.distance(oa, ob, self._req, res)
-        pa, pb = (np.asarray(p, dtype=float) for p in res.nearest_points)
-        return Contact(int(pair), int(i), float(d), pa, pb)
+        pa, pb = res.nearest_points
+        return Contact(pair, i, d, pa, pb)
 
     def contacts_within(
         self,
@@ -348,24 +359,35 @@ class CollisionModel:
         for a in np.unique(movers):
             cols = np.flatnonzero(movers == a)
             sub = lb[:, cols]
-            for i in np.flatnonzero(sub.min(axis=1) < within):
+            rows = np.flatnonzero(sub.min(axis=1) < within)
+            if len(rows) == 0:
+                continue
+            order = np.argsort(sub[rows], axis=1)
+            bounds = np.take_along_axis(sub[rows], order, axis=1).tolist()
+            keys = pairs[cols[order]].tolist()
+            measured: list[tuple[int, int, float]] = []  # (column, point, distance) for the memory
+            for i, bi, ki, oi in zip(rows.tolist(), bounds, keys, cols[order].tolist(), strict=True):
                 best: Contact | None = None
-                for j in np.argsort(sub[i]):
-                    if sub[i, j] >= (best.distance if best is not None else within):
+                limit = within
+                for bound, k, col in zip(bi, ki, oi, strict=True):
+                    if bound >= limit:
                         break
-                    col = int(cols[j])
-                    k = int(pairs[col])
-                    cn = self.distance(poses, k, int(i))
-                    if col in row:
-                        mem, j = row[col]
-                        P = poses[int(a)]
-                        mem.distance[j, i] = cn.distance
-                        mem.centres[j, i] = poses.centres(int(a))[0][i]
-                        mem.rotation[j, i] = P[i, :3, :3]  # type: ignore[index]
-                    if cn.distance < (best.distance if best is not None else within):
-                        best = cn
+                    cn = self.distance(poses, k, i)
+                    measured.append((col, i, cn.distance))
+                    if cn.distance < limit:
+                        best, limit = cn, cn.distance
                 if best is not None:
                     out.append(best)
+            if row and measured:
+                c_all = poses.centres(int(a))[0]
+                P = poses[int(a)]
+                assert P is not None
+                for col, i, d in measured:
+                    if col in row:
+                        mem, j = row[col]
+                        mem.distance[j, i] = d
+                        mem.centres[j, i] = c_all[i]
+                        mem.rotation[j, i] = P[i, :3, :3]
         return out
 
     def gradients(self, frames: ChainFrames, contacts: list[Contact]) -> np.ndarray:

@@ -93,10 +93,13 @@ class ShoeSurface:
         return self.spacing_m**2 / (6.0 * max(distance_m, 1e-6))
 
 
-def _to_segment(v: np.ndarray, axis: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
-    """(distance to the axis's segment |t| <= half, whether the point is in the band) of points v (k, M, 3)."""
-    along = np.einsum("kmc,kc->km", v, axis)
-    radial2 = np.maximum(np.einsum("kmc,kmc->km", v, v) - along**2, 0.0)
+def _to_segment(p: np.ndarray, c: np.ndarray, axis: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(distance to the axis's segment |t| <= half, whether the point is in the band), both (k, M), of points
+    p (M, 3) from segments of centres c (k, 3) and unit axes (k, 3) (by matrix products: (k, M, 3) einsums
+    are several times slower)."""
+    along = axis @ p.T - np.einsum("kc,kc->k", axis, c)[:, None]
+    v2 = np.einsum("mc,mc->m", p, p)[None] - 2.0 * (c @ p.T) + np.einsum("kc,kc->k", c, c)[:, None]
+    radial2 = np.maximum(v2 - along**2, 0.0)
     out = np.maximum(np.abs(along) - half, 0.0)
     return np.sqrt(radial2 + out**2), out == 0.0
 
@@ -138,7 +141,7 @@ def felt_depths(surface: ShoeSurface, tool: Felt, T_base_shoe: np.ndarray, floor
         out[k] = 0.0
         if len(idx) == 0:
             continue
-        dist, band = _to_segment(surface.vertices[idx][None] - c[:, None], a, half)  # (k, M)
+        dist, band = _to_segment(surface.vertices[idx], c, a, half)  # (k, M)
         best = np.maximum(np.max(np.where(band, r - dist, -np.inf), axis=1, initial=0.0), 0.0)
         near, col = surface._near, surface._col
         near[idx] = dist.min(axis=0)
