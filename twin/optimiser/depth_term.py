@@ -66,10 +66,11 @@ class DepthTerm:
             depth = self.allowed + 0.01
             reach = float(np.hypot(self.half + 0.01, np.sqrt(max(2.0 * self.radius * depth, 0.0)) + 0.01))
         pairs = tree.sparse_distance_matrix(cKDTree(task.points[self.points]), reach, output_type="ndarray")
-        order = np.lexsort((pairs["i"], pairs["j"]))  # by path point, then vertex (as query_ball_point sorts)
-        flat, row = pairs["i"][order].astype(int), pairs["j"][order].astype(int)
-        keep = self._in_front(task, self.points[row], flat)
+        flat, row = pairs["i"].astype(int), pairs["j"].astype(int)
+        keep = self._in_front(task, self.points, row, flat)
         flat, row = flat[keep], row[keep]
+        order = np.lexsort((flat, row))  # by path point, then vertex (as query_ball_point sorts)
+        flat, row = flat[order], row[order]
         counts = np.bincount(row, minlength=len(self.points))
         k = max(int(counts.max(initial=0)), 1)
         col = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)  # place within its row
@@ -77,9 +78,11 @@ class DepthTerm:
         self.valid = np.zeros((len(self.points), k), dtype=bool)
         self.index[row, col] = flat
         self.valid[row, col] = True
+        self._p = self.vertices[self.index]  # (P, K, 3) the candidates, shoe frame
+        self._p2 = np.einsum("pkc,pkc->pk", self._p, self._p)
 
-    def _in_front(self, task: PathTask, at: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(M,) whether vertex idx[m] can lie deeper in the tool than allowed at path point at[m].
+    def _in_front(self, task: PathTask, at_points: np.ndarray, row: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(M,) whether vertex idx[m] can lie deeper in the tool than allowed at path point at_points[row[m]].
 
         Both the felt's axis and the sponge's face lie beyond the target along the tool's z, which
         keeps within the step's tolerance of the template's direction n: a vertex lies deeper than
@@ -87,9 +90,11 @@ class DepthTerm:
         h cos(tol) + rho sin(tol) > 0 (h its height along n, rho its distance off n). The others
         can never become the deepest candidate, at any pose the optimiser may take.
         """
-        rel = self.vertices[idx] - task.points[at]
-        h = np.einsum("kc,kc->k", rel, task.normals[at])
-        rho = np.sqrt(np.maximum(np.einsum("kc,kc->k", rel, rel) - h**2, 0.0))
+        # rel = vertex - point, by matrix products over the few path points (gathers of (M, 3) rows are slow)
+        P, N, V = task.points[at_points], task.normals[at_points], self.vertices
+        h = (V @ N.T)[idx, row] - np.einsum("pc,pc->p", P, N)[row]
+        rel2 = np.einsum("vc,vc->v", V, V)[idx] - 2.0 * (V @ P.T)[idx, row] + np.einsum("pc,pc->p", P, P)[row]
+        rho = np.sqrt(np.maximum(rel2 - h**2, 0.0))
         tol = min(float(task.tolerance_rad), np.pi / 2)
         return h * np.cos(tol) + rho * np.sin(tol) > -_FRONT_SLACK_M
 
@@ -105,9 +110,10 @@ class DepthTerm:
             c, a = tool.centre, tool.axis
         c_s = np.einsum("nji,nj->ni", R, c[None] - t)
         a_s = np.einsum("nji,j->ni", R, a)
-        v = self.vertices[self.index] - c_s[:, None]  # (P, K, 3) shoe frame
-        along = np.einsum("pkc,pc->pk", v, a_s)
-        off2 = np.maximum(np.einsum("pkc,pkc->pk", v, v) - along**2, 0.0)
+        # v = p - c_s (shoe frame) by batched matrix products: its length along a_s and its square
+        along = (self._p @ a_s[:, :, None])[:, :, 0] - np.einsum("pc,pc->p", c_s, a_s)[:, None]
+        v2 = self._p2 - 2.0 * (self._p @ c_s[:, :, None])[:, :, 0] + np.einsum("pc,pc->p", c_s, c_s)[:, None]
+        off2 = np.maximum(v2 - along**2, 0.0)
         if self.sponge:
             depth = np.where(self.valid & (off2 <= self.radius**2), -along, -np.inf)
         else:
