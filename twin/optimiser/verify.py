@@ -41,6 +41,7 @@ __all__ = ["DEPTH_TOLERANCE_MM", "Verification", "verify_in_twin", "twin_depths_
 
 DEPTH_TOLERANCE_MM = 1.0  # CONTRACT.md section 6: the measured depth within 1 mm of `depth_mm`
 _TOUCH = 0.0  # [m] PyBullet distance at or below which two bodies touch
+_BOX_SLACK_M = 1e-6  # [m] bounding boxes this near are taken to overlap (rounding)
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +106,7 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
             statics.update({i: f"machine:{world.body_names.get(i, m)}" for i in ids})
         statics.update({i: f"tool:{t}" for t, i in world.tool_ids.items()})
         statics.update({i: f"storage:{s}" for s, i in world.storage_ids.items()})
+        boxes = _Boxes(c, world.robot_id, shoe, gripper, statics)
         for key, r in paths:
             # the shoe's contact with the roller or sponge it works on is judged by its depth, above
             judged = world.tool_ids.get(r.tool) if depths[key] is not None else None
@@ -119,7 +121,7 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
                 world.set_joints(q)
                 T_g = world.flange_pose() @ T_fg
                 c.resetBasePositionAndOrientation(gripper, T_g[:3, 3].tolist(), _xyzw(T_g[:3, :3]))
-                for pair, what in _contacts(c, world.robot_id, shoe, gripper, statics, judged):
+                for pair, what in _contacts(c, world.robot_id, shoe, gripper, boxes.near(), judged):
                     if pair not in seen:
                         seen.add(pair)
                         problems.append(f"{where}, point {i + 1} of {len(r.q)}: {what}")
@@ -141,17 +143,48 @@ def _depth_problems(where: str, depth_mm: np.ndarray, planned_mm: float, tool: s
             f"{shallowest + 1})"]
 
 
+class _Boxes:
+    """PyBullet's own bounding boxes (they hold each body's collision margin) of the moving bodies at the current
+    pose against the standing ones': two bodies whose boxes are apart cannot touch, so they are not asked."""
+
+    def __init__(self, c: Any, robot: int, shoe: int, gripper: int, statics: dict[int, str]) -> None:
+        self.c, self.robot, self.shoe, self.gripper = c, robot, shoe, gripper
+        self.links = [-1, *range(c.getNumJoints(robot))]
+        self.statics = list(statics.items())
+        box = np.array([c.getAABB(b) for b, _ in self.statics]).reshape(-1, 2, 3)
+        self.lo, self.hi = box[:, 0], box[:, 1]
+
+    def _apart(self, box: np.ndarray) -> np.ndarray:
+        """(M, S) whether each of the boxes (M, 2, 3) is apart from each standing body's."""
+        lo, hi = box[:, None, 0], box[:, None, 1]
+        return ((lo > self.hi[None] + _BOX_SLACK_M) | (hi < self.lo[None] - _BOX_SLACK_M)).any(axis=2)
+
+    def near(self) -> list[tuple[int, str, bool, bool, bool]]:
+        """(body, name, near the shoe, near the robot, near the gripper) of each standing body, at this pose."""
+        c = self.c
+        robot = np.array([c.getAABB(self.robot, k) for k in self.links]).reshape(-1, 2, 3)
+        movers = np.array([c.getAABB(self.shoe), c.getAABB(self.gripper)]).reshape(-1, 2, 3)
+        shoe, gripper = ~self._apart(movers)
+        arm = ~self._apart(robot).all(axis=0)
+        return [(b, name, bool(shoe[k]), bool(arm[k]), bool(gripper[k]))
+                for k, (b, name) in enumerate(self.statics)]
+
+
 def _contacts(
-    c: Any, robot: int, shoe: int, gripper: int, statics: dict[int, str], judged: int | None
+    c: Any, robot: int, shoe: int, gripper: int, statics: list[tuple[int, str, bool, bool, bool]],
+    judged: int | None
 ) -> list[tuple[str, str]]:
-    """(pair, what) of every contact at the current pose but the judged one (the shoe on its working tool)."""
+    """(pair, what) of every contact at the current pose but the judged one (the shoe on its working tool);
+    `statics` say which standing bodies each moving one may touch (`_Boxes.near`)."""
     out = []
-    for body, name in statics.items():
-        if body != judged:
+    for body, name, near_shoe, near_robot, near_gripper in statics:
+        if body != judged and near_shoe:
             for cp in c.getClosestPoints(shoe, body, _TOUCH):
                 out.append((f"shoe/{name}", f"the shoe touches {name} ({-cp[8] * 1000:.1f} mm deep)"))
                 break
-        for mover, label in ((robot, "the robot"), (gripper, "the gripper")):
+        for mover, label, near in ((robot, "the robot", near_robot), (gripper, "the gripper", near_gripper)):
+            if not near:
+                continue
             for cp in c.getClosestPoints(mover, body, _TOUCH):
                 link = f" (link {cp[3]})" if mover == robot else ""
                 out.append((f"{label}{link}/{name}", f"{label}{link} touches {name} ({-cp[8] * 1000:.1f} mm deep)"))
