@@ -56,6 +56,8 @@ async def _scenario() -> None:
         assert robot.commands_done == done_before + 1  # carried out once
         assert rig.floor.gripper == "S-9"
         await rig.until(lambda: rig.last("robot", "holding") == "S-9", 5, "holding after the re-sync")
+        # the signals come over Zenoh from two publishers: `connected` may arrive after `holding`
+        await rig.until(lambda: rig.last("robot", "connected") is True, 5, "connected again")
         assert rig.seen("robot", "connected")[-2:] == [False, True]
         assert any(e["source"] == "robot" and e["severity"] == "alarm" for e in rig.codes("link-down"))
         joints = rig.last("robot", "joints")
