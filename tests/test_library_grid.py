@@ -5,8 +5,8 @@ The library's contact steps are gathered per shoe (a path run on the same tool w
 tolerance is optimised once: plans share them), optimised as the service does (`steps_from_plan`: each
 step's tolerance; the taught home as the seed), held to the contract's check with pinocchio's kinematics
 (`check_report`) and replayed in the twin (`verify_in_twin`: the shoe within 1 mm of the pressing depth at
-every point, nothing else touched). Any infeasible path but those `KNOWN_INFEASIBLE` names (at size 48,
-for the reason named), any breach of the check, any problem the twin finds fails the test. The 30
+every point, nothing else touched). Any infeasible path, any breach of the check, any problem the twin finds
+fails the test. The 30
 shoes are spread over the machine's cores (spawned processes: each its own cell, robot, fcl objects and
 PyBullet world, as the service's planning pool has them).
 """
@@ -34,13 +34,10 @@ pytestmark = pytest.mark.slow
 
 SIZES = (35.0, 38.5, 42.0, 45.5, 48.0)
 SIDES = ("left", "right")
-# (model, tool, path) the geometry forbids on some sizes or sides, and the constraint that must bind it there:
-# the heel on the soft felt at 48 comes within 3 to 4 mm of the brushing machine's motor (5 mm needed), on every
-# type (config/cell.toml says why the motor stays 0.30 m long). Gone from this list: the sneaker's toe on
-# the sponge (the sponge 0.90 m high), the quarter on the sponge (a 40 mm face), the sneaker's toe on the gun
-# (its own pitch, `tool_angles_deg`).
-KNOWN_INFEASIBLE = {(model, "soft-brush", "heel"): (("collision", "motor"), ("collision", "felt of soft-brush"))
-                    for model in ("oxford", "sneaker", "ankle-boot")}  # clear of the motor, the felt's depth binds
+# Nothing is listed as forbidden any more. Gone, each with its reason in the config: the sneaker's toe on the
+# sponge (the sponge 0.90 m high), the quarter on the sponge (a 40 mm face), the sneaker's toe on the gun (its own
+# pitch, `tool_angles_deg`), the heel on the soft felt at size 48 (suede-refresh's felt tilts 8 degrees,
+# full-gloss polishes the heel at 12 N: config/plans).
 
 
 def _library_steps(cell: Cell, model: str, size: float, side: str) -> tuple[list[StepSpec], dict]:
@@ -73,13 +70,8 @@ def _one_shoe(model: str, size: float, side: str) -> list[str]:
     verification = verify_in_twin(cell, robot, program, shoe_mesh(cell, model, size, side))
     out += [f"{shoe}: the twin: {p}" for p in verification.problems[:5]]
     for (i, path), r in program.paths.items():
-        if r.feasible:
-            continue
-        known = KNOWN_INFEASIBLE.get((model, r.tool, path))
-        if known is not None and size >= 48.0 and any(f": {c}: " in str(r.reason) and what in str(r.reason)
-                                                      for c, what in known):
-            continue  # forbidden by the geometry, for a reason named
-        out.append(f"{shoe} {r.tool} {path} ({', '.join(users[(i, path)])}): {r.reason}")
+        if not r.feasible:
+            out.append(f"{shoe} {r.tool} {path} ({', '.join(users[(i, path)])}): {r.reason}")
     return out
 
 
