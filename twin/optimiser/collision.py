@@ -232,17 +232,25 @@ class CollisionModel:
     def _static_distances(self, c: np.ndarray, r: np.ndarray, statics: np.ndarray) -> np.ndarray:
         """(N, S, len(statics)) each cover sphere's (N, S, 3 centres, S radii) distance to each static body."""
         k = statics - self.n_moving
-        R, p, half = self._static_R[k], self._static_p[k], self._static_half[k]
-        local = np.tensordot(c, R, axes=([2], [1])) - np.einsum("bi,bij->bj", p, R)[None, None]
         box = self._static_box[k]
-        d = np.empty(local.shape[:3])
-        if box.any():
-            d[:, :, box] = np.linalg.norm(np.maximum(np.abs(local[:, :, box]) - half[box], 0.0), axis=-1)
-        if (~box).any():
-            lc, hc = local[:, :, ~box], half[~box]
-            radial = np.maximum(np.hypot(lc[..., 0], lc[..., 1]) - hc[:, 0], 0.0)
-            axial = np.maximum(np.abs(lc[..., 2]) - hc[:, 1], 0.0)
-            d[:, :, ~box] = np.hypot(radial, axial)
+        d = np.empty((c.shape[0], c.shape[1], len(k)))
+        flat = c.reshape(-1, 3)
+        for mask in (box, ~box):
+            if not mask.any():
+                continue
+            kk = k[mask]
+            R, p, half = self._static_R[kk], self._static_p[kk], self._static_half[kk]
+            # each centre in each body's frame: one matrix product for all of them, (N S, B, 3)
+            local = (flat @ R.transpose(1, 0, 2).reshape(3, -1)).reshape(len(flat), len(kk), 3)
+            local -= np.einsum("bi,bij->bj", p, R)[None]
+            if mask is box:
+                out = np.maximum(np.abs(local) - half[None], 0.0)
+                dist = np.sqrt(np.einsum("mbc,mbc->mb", out, out))
+            else:
+                radial = np.maximum(np.hypot(local[..., 0], local[..., 1]) - half[None, :, 0], 0.0)
+                axial = np.maximum(np.abs(local[..., 2]) - half[None, :, 1], 0.0)
+                dist = np.hypot(radial, axial)
+            d[:, :, mask] = dist.reshape(c.shape[0], c.shape[1], len(kk))
         return d - r[None, :, None]
 
     def lower_bounds(self, poses: BodyPoses, pairs: np.ndarray | None = None) -> np.ndarray:
