@@ -37,6 +37,12 @@ async def _scenario() -> None:
         await rig.until(lambda: rig.last("robot", "modules") == ["toe_r"], 5, "modules status")
         with pytest.raises(DeviceError, match="defines MODULE toe_r, not heel_r"):
             await c.call("robot", "upload", {"module": "heel_r", "text": text})
+        # the controller refuses a module it cannot load, with the line (a statement without its `;`)
+        broken = _module("vamp_r", rig)
+        line = next(i for i, t in enumerate(broken.splitlines(), 1) if "MoveAbsJ jt3," in t)
+        with pytest.raises(DeviceError, match=rf"module vamp_r: line {line}: syntax error: ';' expected"):
+            await c.call("robot", "upload", {"module": "vamp_r", "text": broken.replace("z1, tool0;\n    MoveAbsJ jt4",
+                                                                                        "z1, tool0\n    MoveAbsJ jt4")})
         with pytest.raises(DeviceError, match="RAPID identifier"):
             await c.call("robot", "upload", {"module": "../evil", "text": text})
         with pytest.raises(DeviceError, match="not on the controller"):

@@ -25,8 +25,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from twin.errors import TwinError
 from twin.geometry import invert, matrix_to_quat, quat_to_matrix, transform
+from twin.rapid_syntax import Call, RapidError, RapidProgram, Ref, check_module, instruction
 
 if TYPE_CHECKING:
     from twin.robot import Robot
@@ -44,15 +44,6 @@ __all__ = [
 
 _IDENT = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 _MODULE = re.compile(r"^\s*MODULE\s+([A-Za-z][A-Za-z0-9_]*)", re.M)
-_JOINTTARGET = re.compile(
-    r"CONST\s+jointtarget\s+([A-Za-z][A-Za-z0-9_]*)\s*:=\s*\[\s*\[([^\]]*)\]", re.M
-)
-_SPEED = re.compile(r"CONST\s+speeddata\s+[A-Za-z0-9_]+\s*:=\s*\[\s*([-0-9.eE+]+)", re.M)
-_MOVE = re.compile(r"^\s*MoveAbsJ\s+([A-Za-z][A-Za-z0-9_]*)\s*,", re.M)
-
-
-class RapidError(TwinError):
-    pass
 
 
 @dataclass(frozen=True)
@@ -96,63 +87,29 @@ def joint_module(name: str, q: Sequence[Sequence[float]], speed_mm_s: float = 10
 def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] | None = None) -> RapidModule:
     """The joints a controller would run for a module's moves, in order.
 
-    MoveAbsJ modules give their jointtargets; MoveL/MoveJ modules are resolved through
-    their tooldata, wobjdata, robtargets and confdata with `robot`'s inverse kinematics
-    (default: the robot of the default cell configuration), starting next to `q_seed`.
+    The module is parsed and checked first (`twin.rapid_syntax.check_module`: syntax, names,
+    data shapes, instructions; an error names its line). MoveAbsJ gives its jointtarget;
+    MoveL/MoveJ are resolved through their tooldata, wobjdata, robtargets and confdata with
+    `robot`'s inverse kinematics (default: the robot of the default cell configuration),
+    starting next to `q_seed`: a target out of reach, or reached only in another configuration
+    than its confdata, fails with the line of its move.
     """
-    m = _MODULE.search(text)
-    if m is None or "ENDMODULE" not in text:
-        raise RapidError("not a RAPID module: MODULE ... ENDMODULE expected")
-    if not _MOVE.search(text) and _MOVE_CART.search(text):
-        return _read_cartesian(text, m.group(1), robot, q_seed)
-    targets: dict[str, np.ndarray] = {}
-    for jm in _JOINTTARGET.finditer(text):
-        try:
-            vals = [float(v) for v in jm.group(2).split(",")]
-        except ValueError:
-            raise RapidError(f"jointtarget {jm.group(1)}: not numbers") from None
-        if len(vals) != 6:
-            raise RapidError(f"jointtarget {jm.group(1)}: 6 joint values expected, got {len(vals)}")
-        targets[jm.group(1)] = np.radians(vals)
-    q = []
-    for mv in _MOVE.finditer(text):
-        if mv.group(1) not in targets:
-            raise RapidError(f"MoveAbsJ to unknown jointtarget {mv.group(1)}")
-        q.append(targets[mv.group(1)])
-    if not q:
-        raise RapidError(f"module {m.group(1)} has no MoveAbsJ")
-    sp = _SPEED.search(text)
-    return RapidModule(m.group(1), np.asarray(q), float(sp.group(1)) if sp else 100.0)
+    program = check_module(text)
+    moves = [c for proc in program.procedures.values() for c in proc.calls
+             if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ")]
+    if not moves:
+        raise RapidError(f"module {program.name} has no MoveAbsJ, MoveL or MoveJ")
+    speed = next((float(program.value(d.value)[0]) for d in program.declarations.values()
+                  if d.type == "speeddata" and d.value is not None), 100.0)
+    if all(instruction(c) == "MoveAbsJ" for c in moves):
+        q = [np.radians(program.value(c.args[0])[0]) for c in moves]
+        return RapidModule(program.name, np.asarray(q), speed)
+    return _read_cartesian(program, moves, robot, q_seed, speed)
 
 
 # ----------------------------------------------------------------- robtarget modules
 _ZONES = {"z0": 0.3, "z1": 1, "z5": 5, "z10": 10, "z15": 15, "z20": 20, "z30": 30, "z40": 40, "z50": 50,
           "z60": 60, "z80": 80, "z100": 100, "z150": 150, "z200": 200}
-_NUM = r"[-+0-9.eE]+"
-_VEC3 = rf"\[\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\]"
-_VEC4 = rf"\[\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\]"
-_POSE = rf"\[\s*{_VEC3}\s*,\s*{_VEC4}\s*\]"
-_TOOLDATA = re.compile(
-    rf"(?:PERS|CONST|VAR)\s+tooldata\s+([A-Za-z][A-Za-z0-9_]*)\s*:=\s*\[\s*(TRUE|FALSE)\s*,\s*{_POSE}", re.M
-)
-_WOBJDATA = re.compile(
-    rf"(?:PERS|CONST|VAR)\s+wobjdata\s+([A-Za-z][A-Za-z0-9_]*)\s*:=\s*\[\s*(TRUE|FALSE)\s*,\s*(?:TRUE|FALSE)\s*,"
-    rf"\s*\"[^\"]*\"\s*,\s*{_POSE}\s*,\s*{_POSE}",
-    re.M,
-)
-_ROBTARGET = re.compile(
-    rf"(?:PERS|CONST|VAR)\s+robtarget\s+([A-Za-z][A-Za-z0-9_]*)\s*:=\s*\[\s*\[({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})"
-    rf"\s*\]\s*,\s*\[({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\]\s*,\s*\[\s*(-?\d+)\s*,\s*(-?\d+)"
-    rf"\s*,\s*(-?\d+)\s*,\s*(-?\d+)\s*\]",
-    re.M,
-)
-_MOVE_CART = re.compile(
-    r"^\s*Move([LJ])\s+([A-Za-z][A-Za-z0-9_]*)\s*,\s*([A-Za-z][A-Za-z0-9_]*)\s*,\s*([A-Za-z][A-Za-z0-9_]*)\s*,"
-    r"\s*([A-Za-z][A-Za-z0-9_]*)(?:\s*\\WObj\s*:=\s*([A-Za-z][A-Za-z0-9_]*))?\s*;",
-    re.M,
-)
-
-
 def zone_name(zone_mm: float) -> str:
     """The predefined zonedata nearest `zone_mm` ('fine' for 0)."""
     if zone_mm <= 0.0:
@@ -233,9 +190,9 @@ def robtarget_module(
     return "\n".join(lines)
 
 
-def _pose(m: tuple[str, ...], at: int) -> np.ndarray:
-    v = [float(x) for x in m[at : at + 7]]
-    return transform(quat_to_matrix(v[3:7]), np.asarray(v[:3]) / 1000.0)
+def _pose(v: list) -> np.ndarray:
+    """A RAPID pose [[x,y,z] mm, [q1,q2,q3,q4]] as a 4x4 [m]."""
+    return transform(quat_to_matrix(np.asarray(v[1], dtype=float)), np.asarray(v[0], dtype=float) / 1000.0)
 
 
 @functools.lru_cache(maxsize=1)
@@ -246,56 +203,67 @@ def _default_robot() -> Robot:
     return load_robot(load_cell())
 
 
-def _pick(sols: list[np.ndarray], conf: tuple[int, ...], robot: Robot) -> np.ndarray:
-    """The solution whose confdata matches; at a quadrant boundary (rounding) the nearest match."""
-    def mismatch(q: np.ndarray) -> tuple[int, int]:
-        c = confdata(robot, q)
-        return (int(c[3] != conf[3]), sum(abs(a - b) for a, b in zip(c[:3], conf[:3], strict=True)))
-
-    return min(sols, key=mismatch)  # `sols` are ordered nearest the previous point first
+_CONF_SLACK_RAD = math.radians(1.0)  # a joint this near a quadrant's edge may round into its neighbour
 
 
-def _read_cartesian(text: str, name: str, robot: Robot | None, q_seed: Sequence[float] | None) -> RapidModule:
-    tools = {m.group(1): (m.group(2) == "TRUE", _pose(m.groups(), 2)) for m in _TOOLDATA.finditer(text)}
-    wobjs = {m.group(1): (m.group(2) == "TRUE", _pose(m.groups(), 2) @ _pose(m.groups(), 9))
-             for m in _WOBJDATA.finditer(text)}
-    targets = {}
-    for m in _ROBTARGET.finditer(text):
-        g = m.groups()
-        targets[g[0]] = (_pose(g, 1), tuple(int(x) for x in g[8:12]))
+def _conf_matches(robot: Robot, q: np.ndarray, conf: tuple[int, ...]) -> bool:
+    """Whether joints q have confdata `conf`: cfx equal, each quadrant equal or, within 1 degree of their common
+    edge, its neighbour (the rounding of a joint written at 90 degrees)."""
+    mine = confdata(robot, q)
+    if mine[3] != conf[3]:
+        return False
+    for a, have, want in zip((q[0], q[3], q[5]), mine[:3], conf[:3], strict=True):
+        if have != want:
+            edge = max(have, want) * (math.pi / 2)
+            if abs(have - want) != 1 or abs(a - edge) > _CONF_SLACK_RAD:
+                return False
+    return True
+
+
+def _read_cartesian(program: RapidProgram, moves: list[Call], robot: Robot | None, q_seed: Sequence[float] | None,
+                    speed: float) -> RapidModule:
     robot = robot or _default_robot()
     prev = np.asarray(q_seed, dtype=float) if q_seed is not None else np.zeros(6)
     q, zones = [], []
     tool_name = wobj_name = None
-    for mv in _MOVE_CART.finditer(text):
-        _, target, _speed, zone, tool, wobj = mv.groups()
-        if target not in targets:
-            raise RapidError(f"Move to unknown robtarget {target}")
-        if tool not in tools:
-            raise RapidError(f"Move with unknown tooldata {tool}")
-        if wobj is not None and wobj not in wobjs:
-            raise RapidError(f"Move with unknown wobjdata {wobj}")
-        T_target, conf = targets[target]
-        tool_held, T_tool = tools[tool]
-        wobj_held, T_wobj = wobjs[wobj] if wobj is not None else (False, np.eye(4))
+    for mv in moves:
+        target, _speed, zone, tool = mv.args
+        wobj = next((v for k, v in mv.optional.items() if k.lower() == "wobj"), None)
+        where = f"line {mv.line}: {mv.name} {target.name if isinstance(target, Ref) else 'to an inline target'}"
+        if instruction(mv) == "MoveAbsJ":
+            prev = np.radians(program.value(target)[0])
+            q.append(prev)
+            zones.append(zone.name if isinstance(zone, Ref) else "")
+            continue
+        t = program.value(target)
+        T_target, conf = _pose(t[:2]), tuple(int(x) for x in t[2])
+        tl = program.value(tool)
+        tool_held, T_tool = bool(tl[0]), _pose(tl[1])
+        if wobj is not None:
+            w = program.value(wobj)
+            wobj_held, T_wobj = bool(w[0]), _pose(w[3]) @ _pose(w[4])
+        else:
+            wobj_held, T_wobj = False, np.eye(4)
         if tool_held and not wobj_held:  # the usual case: the robot holds the tool
             T_flange = T_wobj @ T_target @ invert(T_tool)
         elif not tool_held and wobj_held:  # a stationary tool and a robot-held work object
             T_flange = T_tool @ invert(T_target) @ invert(T_wobj)
         else:
-            raise RapidError(f"Move {target}: exactly one of the tool and the work object must be robot-held")
+            raise RapidError(f"{where}: exactly one of the tool and the work object must be robot-held")
         sols = robot.ik(T_flange, prev)
         if not sols:
-            raise RapidError(f"robtarget {target} is out of the robot's reach")
-        prev = _pick(sols, conf, robot)
+            raise RapidError(f"{where}: the target is out of the robot's reach")
+        fits = [s_ for s_ in sols if _conf_matches(robot, s_, conf)]  # nearest the previous point first
+        if not fits:
+            have = sorted({confdata(robot, s_) for s_ in sols})
+            raise RapidError(f"{where}: no configuration reaches it with confdata {list(conf)} (the robot reaches "
+                             f"it with {', '.join(str(list(c)) for c in have)})")
+        prev = fits[0]
         q.append(prev)
-        zones.append(zone)
-        tool_name, wobj_name = tool, wobj
-    if not q:
-        raise RapidError(f"module {name} has no MoveAbsJ, MoveL or MoveJ")
-    sp = _SPEED.search(text)
-    return RapidModule(name, np.asarray(q), float(sp.group(1)) if sp else 100.0, "cartesian", tuple(zones),
-                       tool_name, wobj_name)
+        zones.append(zone.name if isinstance(zone, Ref) else "")
+        tool_name = tool.name if isinstance(tool, Ref) else None
+        wobj_name = wobj.name if isinstance(wobj, Ref) else None
+    return RapidModule(program.name, np.asarray(q), speed, "cartesian", tuple(zones), tool_name, wobj_name)
 
 
 def rename_module(text: str, name: str) -> str:
