@@ -53,6 +53,17 @@ def default_config_dir() -> Path:
     return shipped_dir("config")
 
 
+def _positive(d: Mapping[str, Any], key: str, default: float, where: str) -> float:
+    """`d[key]` (or `default`) as a positive number, else a ConfigError naming the table and the key."""
+    try:
+        v = float(d.get(key, default))
+    except (TypeError, ValueError):
+        raise ConfigError(where, f"{key!r} must be a number") from None
+    if not v > 0.0:
+        raise ConfigError(where, f"{key!r} must be positive, got {v}")
+    return v
+
+
 def _unit(v: tuple[float, ...], where: str, key: str) -> tuple[float, ...]:
     a = np.asarray(v, dtype=float)
     n = float(np.linalg.norm(a))
@@ -196,6 +207,9 @@ class Gripper:
     radius: float
     pointer_tip: tuple[float, float, float]
     photocell: Mapping[str, Any]
+    mass_kg: float = 2.5  # the gripper with its mount, what a stationary tool's tload carries (ABB's rule)
+    cog: tuple[float, float, float] = (0.0, 0.0, 0.07)  # [m] its centre of gravity in the flange frame
+    load_density_kg_m3: float = 950.0  # the shoe on its last: the mesh's volume at this density (an HDPE last)
 
 
 @dataclass(frozen=True)
@@ -413,6 +427,9 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         radius=float(g.get("radius", 0.035)),
         pointer_tip=float_list(g, "pointer_tip", f"{where} [gripper]") if "pointer_tip" in g else (0.0, 0.0, 0.2),  # type: ignore[arg-type]
         photocell=dict(g.get("photocell", {})),
+        mass_kg=_positive(g, "mass_kg", 2.5, f"{where} [gripper]"),
+        cog=float_list(g, "cog", f"{where} [gripper]") if "cog" in g else (0.0, 0.0, 0.07),  # type: ignore[arg-type]
+        load_density_kg_m3=_positive(g, "load_density_kg_m3", 950.0, f"{where} [gripper]"),
     )
 
     machines: dict[str, Machine] = {}

@@ -16,6 +16,7 @@ joints 1, 4 and 6; cfx: the arm and wrist configuration, `confdata`) matches.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import re
@@ -32,6 +33,7 @@ if TYPE_CHECKING:
     from twin.robot import Robot
 
 __all__ = [
+    "Load",
     "RapidError",
     "RapidModule",
     "joint_module",
@@ -47,6 +49,26 @@ _MODULE = re.compile(r"^\s*MODULE\s+([A-Za-z][A-Za-z0-9_]*)", re.M)
 
 
 @dataclass(frozen=True)
+class Load:
+    """A RAPID loaddata: mass [kg], centre of gravity [m] and the inertial axes' orientation (w, x, y, z) in the
+    frame that carries it (tool0 for a tool's tload and a GripLoad), moments of inertia about them [kg m^2]."""
+
+    mass_kg: float
+    cog: tuple[float, float, float]
+    aom: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def text(self) -> str:
+        c = np.asarray(self.cog) * 1000.0
+        return (f"[{self.mass_kg:.3f},[{c[0]:.1f},{c[1]:.1f},{c[2]:.1f}],"
+                f"[{self.aom[0]:.6f},{self.aom[1]:.6f},{self.aom[2]:.6f},{self.aom[3]:.6f}],"
+                f"{self.inertia[0]:.5f},{self.inertia[1]:.5f},{self.inertia[2]:.5f}]")
+
+
+_PLACEHOLDER_TLOAD = "[1,[0,0,1],[1,0,0,0],0,0,0]"
+
+
+@dataclass(frozen=True)
 class RapidModule:
     name: str
     q: np.ndarray  # (N, 6) joint path [rad], in execution order
@@ -55,6 +77,7 @@ class RapidModule:
     zones: tuple[str, ...] = ()
     tool: str | None = None
     wobj: str | None = None
+    grip_load_kg: float | None = None  # the mass the last GripLoad set (None: no GripLoad)
 
 
 def rapid_identifier(text: str) -> str:
@@ -101,10 +124,12 @@ def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] |
         raise RapidError(f"module {program.name} has no MoveAbsJ, MoveL or MoveJ")
     speed = next((float(program.value(d.value)[0]) for d in program.declarations.values()
                   if d.type == "speeddata" and d.value is not None), 100.0)
+    grips = [c for proc in program.procedures.values() for c in proc.calls if instruction(c) == "GripLoad"]
+    grip = float(program.value(grips[-1].args[0])[0]) if grips else None
     if all(instruction(c) == "MoveAbsJ" for c in moves):
         q = [np.radians(program.value(c.args[0])[0]) for c in moves]
-        return RapidModule(program.name, np.asarray(q), speed)
-    return _read_cartesian(program, moves, robot, q_seed, speed)
+        return RapidModule(program.name, np.asarray(q), speed, grip_load_kg=grip)
+    return dataclasses.replace(_read_cartesian(program, moves, robot, q_seed, speed), grip_load_kg=grip)
 
 
 # ----------------------------------------------------------------- robtarget modules
@@ -157,6 +182,8 @@ def robtarget_module(
     speed_mm_s: float = 100.0,
     zone_mm: float = 1.0,
     comment: str = "",
+    tool_load: Load | None = None,
+    grip_load: Load | None = None,
 ) -> str:
     """A module for a stationary tool and a robot-held work object.
 
@@ -164,6 +191,9 @@ def robtarget_module(
     4x4 [m]; `T_flange_wobj` the work object in the flange frame (uframe; oframe is the
     identity). The first point is approached with MoveJ at v200, the rest run with MoveL
     at `speed_mm_s` (speeddata vPath), zone `zone_mm` between points, fine at both ends.
+    `tool_load` is the stationary tool's tload: by ABB's rule the load of the gripper that
+    holds the work object (None: a 1 kg placeholder); `grip_load`, the work object the robot
+    carries, is declared and set by GripLoad before the first move.
     """
     for ident in (name, tool_name, wobj_name):
         if not _IDENT.fullmatch(ident):
@@ -173,7 +203,10 @@ def robtarget_module(
     lines = [f"MODULE {name}"]
     for c in comment.splitlines():
         lines.append(f"  ! {c}")
-    lines.append(f"  LOCAL PERS tooldata {tool_name} := [FALSE,{_pose_text(T_base_tool)},[1,[0,0,1],[1,0,0,0],0,0,0]];")
+    tload = tool_load.text() if tool_load is not None else _PLACEHOLDER_TLOAD
+    lines.append(f"  LOCAL PERS tooldata {tool_name} := [FALSE,{_pose_text(T_base_tool)},{tload}];")
+    if grip_load is not None:
+        lines.append(f"  LOCAL PERS loaddata {_load_name(wobj_name)} := {grip_load.text()};")
     lines.append(f"  LOCAL PERS wobjdata {wobj_name} := [TRUE,TRUE,\"\",{_pose_text(T_flange_wobj)},"
                  "[[0,0,0],[1,0,0,0]]];")
     lines.append(f"  LOCAL CONST speeddata vPath := [{speed_mm_s:.1f},500,5000,1000];")
@@ -183,11 +216,18 @@ def robtarget_module(
     lines.append(f"  PROC {name}()")
     n = len(targets)
     zone = zone_name(zone_mm)
+    if grip_load is not None:
+        lines.append(f"    GripLoad {_load_name(wobj_name)};")
     lines.append(f"    MoveJ p0, v200, fine, {tool_name}\\WObj:={wobj_name};")
     for i in range(1, n):
         lines.append(f"    MoveL p{i}, vPath, {'fine' if i == n - 1 else zone}, {tool_name}\\WObj:={wobj_name};")
     lines += ["  ENDPROC", "ENDMODULE", ""]
     return "\n".join(lines)
+
+
+def _load_name(wobj_name: str) -> str:
+    """The loaddata of what the work object `wobj_name` is (a RAPID name of at most 32 characters)."""
+    return f"l_{wobj_name}"[:32]
 
 
 def _pose(v: list) -> np.ndarray:

@@ -31,6 +31,7 @@ import numpy as np
 import trimesh
 
 from twin.cell import Cell
+from twin.loads import gripper_load, shoe_load
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.errors import StepError, UnknownMethod
 from twin.optimiser.optimise import PathOptimiser, PathSolution, path_times
@@ -40,7 +41,7 @@ from twin.optimiser.redundancy import Gains
 from twin.optimiser.report import shoe_report
 from twin.optimiser.tasks import CONTACT, METHODS, StepSpec, path_task, pressing_depth_m, tool_contact
 from twin.optimiser.variable_tcp import virtual_targets
-from twin.rapid import confdata, rapid_identifier, robtarget_module
+from twin.rapid import Load, confdata, rapid_identifier, robtarget_module
 from twin.robot import Robot
 from twin.shoes import shoe_mesh, validate_side, validate_size
 from twin.taught import HOME_SEED
@@ -84,7 +85,7 @@ def module_name(shoe_key: str, step_index: int, path: str) -> str:
 
 
 # The sources a program depends on (paths relative to `twin/`): a change to any of them is a new code version.
-_CODE_SOURCES = ("optimiser/**/*.py", "templates*.py", "templates/**/*.py", "shoes*.py", "shoes/**/*.py",
+_CODE_SOURCES = ("optimiser/**/*.py", "loads.py", "templates*.py", "templates/**/*.py", "shoes*.py", "shoes/**/*.py",
                  "robot*.py", "robot/**/*.py", "urdf*.py", "opw.py", "geometry.py", "rapid*.py", "taught.py",
                  "paths.py", "trajectory.py", "cell.py")
 
@@ -169,7 +170,10 @@ def program_cache_key(
         "model": model, "table": {k: v for k, v in cell.shoe_model(model).items() if not str(k).startswith("_")},
         "size": float(size_eu), "side": side, "plan": plan_hash, "mesh": mesh, "method": method,
         "tools": _tool_calibration(cell, cell.tools if tools is None else tools),
-        "gripper": cell.gripper.shoe_in_flange.to_dict(), "robot": cell.robot_config, "steps": steps,
+        "gripper": {"shoe_in_flange": cell.gripper.shoe_in_flange.to_dict(), "radius": cell.gripper.radius,
+                    "mass_kg": cell.gripper.mass_kg, "cog": list(cell.gripper.cog),
+                    "load_density_kg_m3": cell.gripper.load_density_kg_m3},
+        "robot": cell.robot_config, "steps": steps,
         "code": code_version(),
     }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
@@ -197,7 +201,8 @@ class ShoeProgram:
 
 
 def _module_text(
-    cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str
+    cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
+    carried: Load | None = None,
 ) -> str:
     tool = sol.task.tool
     T_fs = cell.T_flange_shoe()
@@ -207,7 +212,7 @@ def _module_text(
                f"{len(sol.q)} points, pressing depth {tool.depth_m * 1000:.1f} mm\n"
                "robtargets: the nominal TCP in the shoe's frame (virtual points, paper eq. 10)")
     return robtarget_module(name, list(targets), confs, rapid_identifier(f"t_{tool.name}"), tool.T_base_contact,
-                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment)
+                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, gripper_load(cell), carried)
 
 
 def optimise_paths(
@@ -246,6 +251,7 @@ def optimise_paths(
     optimiser = PathOptimiser(robot, CollisionModel(cell, robot, surface), gains,
                               ShoeSurface(surface.vertices, surface.faces))
     seed = np.asarray(q_seed if q_seed is not None else HOME_SEED, dtype=float)
+    carried = shoe_load(cell, surface) if surface.is_volume else None  # a scan with holes: no GripLoad
     results: dict[tuple[int, str], PathResult] = {}
     modules: dict[str, str] = {}
     for step in steps:
@@ -290,7 +296,7 @@ def optimise_paths(
                 contact_depths_m=ev.contact_depths if ev else None,
             )
             if name is not None:
-                modules[name] = _module_text(cell, robot, name, sol, step, speed, key)
+                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried)
             if progress is not None:
                 progress(f"{step.step} {path.name} on {step.tool}", sol.feasible)
     report = shoe_report(robot.name, cell.gripper.shoe_in_flange, list(results.values()))
