@@ -42,7 +42,8 @@ def test_the_module_holds_a_stationary_tool_and_the_robot_held_shoe(program: Sho
     assert re.search(r"PERS tooldata t_hard_brush := \[FALSE,\[\[875\.000,400\.000,1000\.000\]", text)
     assert re.search(r"PERS wobjdata w_shoe := \[TRUE,TRUE,\"\",\[\[0\.000,0\.000,140\.000\]", text)
     assert "speeddata vPath := [80.0," in text
-    moves = re.findall(r"^\s*(MoveJ|MoveL) p(\d+), (\w+), (\w+), t_hard_brush\\WObj:=w_shoe;", text, re.M)
+    moves = re.findall(r"^\s*(MoveJ|MoveL) p(\d+), (\w+(?:\\V:=[0-9.]+)?), (\w+), t_hard_brush\\WObj:=w_shoe;", text,
+                       re.M)
     assert len(moves) == len(r.q) and moves[0][0] == "MoveJ" and all(m[0] == "MoveL" for m in moves[1:])
     assert [m[3] for m in moves[1:-1]] == ["z5"] * (len(r.q) - 2) and moves[-1][3] == "fine"
     assert len(re.findall(r"CONST robtarget p\d+ := \[\[", text)) == len(r.q)

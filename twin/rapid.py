@@ -34,6 +34,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Load",
+    "MIN_TCP_SPEED_MM_S",
+    "V_ORI_DEG_S",
+    "segment_speeds",
     "RapidError",
     "RapidModule",
     "joint_module",
@@ -66,6 +69,8 @@ class Load:
 
 
 _PLACEHOLDER_TLOAD = "[1,[0,0,1],[1,0,0,0],0,0,0]"
+MIN_TCP_SPEED_MM_S = 0.1  # a MoveL's \V below this is written as this
+V_ORI_DEG_S = 500.0  # the reorientation speed of the modules' speeddata (vPath's v_ori, the controller's default)
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,7 @@ class RapidModule:
     tool: str | None = None
     wobj: str | None = None
     grip_load_kg: float | None = None  # the mass the last GripLoad set (None: no GripLoad)
+    speeds_mm_s: tuple[float, ...] = ()  # each move's TCP speed: its \V, else its speeddata's v_tcp
 
 
 def rapid_identifier(text: str) -> str:
@@ -126,10 +132,13 @@ def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] |
                   if d.type == "speeddata" and d.value is not None), 100.0)
     grips = [c for proc in program.procedures.values() for c in proc.calls if instruction(c) == "GripLoad"]
     grip = float(program.value(grips[-1].args[0])[0]) if grips else None
+    speeds = tuple(float(next((v for k, v in c.optional.items() if k.lower() == "v"), program.value(c.args[1])[0]))
+                   for c in moves)
     if all(instruction(c) == "MoveAbsJ" for c in moves):
         q = [np.radians(program.value(c.args[0])[0]) for c in moves]
-        return RapidModule(program.name, np.asarray(q), speed, grip_load_kg=grip)
-    return dataclasses.replace(_read_cartesian(program, moves, robot, q_seed, speed), grip_load_kg=grip)
+        return RapidModule(program.name, np.asarray(q), speed, grip_load_kg=grip, speeds_mm_s=speeds)
+    return dataclasses.replace(_read_cartesian(program, moves, robot, q_seed, speed), grip_load_kg=grip,
+                               speeds_mm_s=speeds)
 
 
 # ----------------------------------------------------------------- robtarget modules
@@ -184,6 +193,7 @@ def robtarget_module(
     comment: str = "",
     tool_load: Load | None = None,
     grip_load: Load | None = None,
+    speeds_mm_s: Sequence[float] | None = None,
 ) -> str:
     """A module for a stationary tool and a robot-held work object.
 
@@ -193,7 +203,8 @@ def robtarget_module(
     at `speed_mm_s` (speeddata vPath), zone `zone_mm` between points, fine at both ends.
     `tool_load` is the stationary tool's tload: by ABB's rule the load of the gripper that
     holds the work object (None: a 1 kg placeholder); `grip_load`, the work object the robot
-    carries, is declared and set by GripLoad before the first move.
+    carries, is declared and set by GripLoad before the first move. `speeds_mm_s` (one a
+    target; the first is not used) give each MoveL its own TCP speed (`\\V`).
     """
     for ident in (name, tool_name, wobj_name):
         if not _IDENT.fullmatch(ident):
@@ -219,10 +230,32 @@ def robtarget_module(
     if grip_load is not None:
         lines.append(f"    GripLoad {_load_name(wobj_name)};")
     lines.append(f"    MoveJ p0, v200, fine, {tool_name}\\WObj:={wobj_name};")
+    if speeds_mm_s is not None and len(speeds_mm_s) != n:
+        raise RapidError("one speed for every robtarget")
     for i in range(1, n):
-        lines.append(f"    MoveL p{i}, vPath, {'fine' if i == n - 1 else zone}, {tool_name}\\WObj:={wobj_name};")
+        v = "" if speeds_mm_s is None else f"\\V:={max(float(speeds_mm_s[i]), MIN_TCP_SPEED_MM_S):.1f}"
+        lines.append(f"    MoveL p{i}, vPath{v}, {'fine' if i == n - 1 else zone}, {tool_name}\\WObj:={wobj_name};")
     lines += ["  ENDPROC", "ENDMODULE", ""]
     return "\n".join(lines)
+
+
+def segment_speeds(targets: Sequence[np.ndarray], times_s: Sequence[float]) -> np.ndarray:
+    """(N,) [mm/s] the TCP speed of each MoveL so that segment i takes times_s[i] - times_s[i-1] (the first: 0).
+
+    The controller moves a segment in the longer of its TCP distance / speed and its reorientation
+    angle / `V_ORI_DEG_S`: where the reorientation would bind, the segment is given that time, and
+    the TCP speed follows from it.
+    """
+    T = np.asarray(targets, dtype=float)
+    t = np.asarray(times_s, dtype=float)
+    out = np.zeros(len(T))
+    for i in range(1, len(T)):
+        dist = float(np.linalg.norm(T[i, :3, 3] - T[i - 1, :3, 3])) * 1000.0
+        R = T[i - 1, :3, :3].T @ T[i, :3, :3]
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))))
+        dt = max(float(t[i] - t[i - 1]), angle / V_ORI_DEG_S, 1e-6)
+        out[i] = dist / dt
+    return out
 
 
 def _load_name(wobj_name: str) -> str:

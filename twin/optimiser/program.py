@@ -41,7 +41,7 @@ from twin.optimiser.redundancy import Gains
 from twin.optimiser.report import shoe_report
 from twin.optimiser.tasks import CONTACT, METHODS, StepSpec, path_task, pressing_depth_m, tool_contact
 from twin.optimiser.variable_tcp import virtual_targets
-from twin.rapid import Load, confdata, rapid_identifier, robtarget_module
+from twin.rapid import Load, confdata, rapid_identifier, robtarget_module, segment_speeds
 from twin.robot import Robot
 from twin.shoes import shoe_mesh, validate_side, validate_size
 from twin.taught import HOME_SEED
@@ -202,7 +202,7 @@ class ShoeProgram:
 
 def _module_text(
     cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
-    carried: Load | None = None,
+    carried: Load | None = None, times_s: np.ndarray | None = None,
 ) -> str:
     tool = sol.task.tool
     T_fs = cell.T_flange_shoe()
@@ -210,9 +210,12 @@ def _module_text(
     confs = [confdata(robot, q) for q in sol.q]
     comment = (f"{step.step} {sol.task.name} with {tool.name}: shoe {key}, method {sol.method}, "
                f"{len(sol.q)} points, pressing depth {tool.depth_m * 1000:.1f} mm\n"
-               "robtargets: the nominal TCP in the shoe's frame (virtual points, paper eq. 10)")
+               "robtargets: the nominal TCP in the shoe's frame (virtual points, paper eq. 10)\n"
+               f"each MoveL's \\V moves the contact on the shoe at {speed_mm_s:.0f} mm/s (slower where a joint "
+               "or the reorientation must)")
     return robtarget_module(name, list(targets), confs, rapid_identifier(f"t_{tool.name}"), tool.T_base_contact,
-                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, gripper_load(cell), carried)
+                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, gripper_load(cell), carried,
+                            None if times_s is None else segment_speeds(targets, times_s))
 
 
 def optimise_paths(
@@ -296,7 +299,7 @@ def optimise_paths(
                 contact_depths_m=ev.contact_depths if ev else None,
             )
             if name is not None:
-                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried)
+                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried, times)
             if progress is not None:
                 progress(f"{step.step} {path.name} on {step.tool}", sol.feasible)
     report = shoe_report(robot.name, cell.gripper.shoe_in_flange, list(results.values()))
