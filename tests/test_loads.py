@@ -69,7 +69,7 @@ def test_a_path_module_carries_the_gripper_in_tload_and_sets_the_shoe_by_griploa
     assert tload[0] == pytest.approx(cell.gripper.mass_kg)
     np.testing.assert_allclose(np.asarray(tload[1]) / 1000.0, cell.gripper.cog, atol=1e-4)
     calls = [c.name for c in next(iter(parsed.procedures.values())).calls]
-    assert calls[0] == "GripLoad" and calls[1] == "MoveJ"
+    assert calls[:4] == ["ConfL", "SingArea", "GripLoad", "MoveJ"]
     volume = shoe_mesh(cell, "oxford", 42.0, "right").volume
     m = read_module(text, robot)
     assert m.grip_load_kg == pytest.approx(volume * cell.gripper.load_density_kg_m3, rel=1e-3)

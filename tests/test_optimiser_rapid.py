@@ -80,7 +80,8 @@ def test_robtarget_modules_refuse_bad_input_and_joint_modules_still_work(cell: C
     with pytest.raises(RapidError, match="confdata"):
         robtarget_module("ok", [T, T], [(0, 0, 0, 0)], "t", T, "w", T)
     text = robtarget_module("ok", [T], [(0, 0, 0, 0)], "t", T, "w", T)
-    with pytest.raises(RapidError, match=r"line 7: p9 is not declared"):
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if "MoveJ p0" in t)
+    with pytest.raises(RapidError, match=rf"line {line}: p9 is not declared"):
         read_module(text.replace("MoveJ p0", "MoveJ p9"))
     q = np.radians([[0, 10, 20, 30, 40, 50], [1, 11, 21, 31, 41, 51]])
     m = read_module(joint_module("jm", q, 120.0))

@@ -55,7 +55,8 @@ def _line(text: str, needle: str) -> int:
 def test_a_written_module_reads_back_to_its_joints(robot: Robot, written: tuple[str, np.ndarray]) -> None:
     text, q = written
     program = check_module(text)
-    assert [c.name for c in program.procedures["toe_r"].calls] == ["MoveJ"] + ["MoveL"] * 5
+    assert [c.name for c in program.procedures["toe_r"].calls] == ["ConfL", "SingArea", "MoveJ"] + ["MoveL"] * 5
+    assert [list(c.optional) for c in program.procedures["toe_r"].calls[:2]] == [["On"], ["Off"]]
     m = read_module(text, robot, q[0])
     np.testing.assert_allclose(m.q, q, atol=2e-5)
     assert m.kind == "cartesian" and m.tool == "felt" and m.wobj == "shoe"
@@ -83,6 +84,7 @@ def test_keywords_and_names_are_case_insensitive(robot: Robot, written: tuple[st
      lambda t: t.replace("robtarget p2 := [[", "robtarget p2 := [[0,"), "not a robtarget"),
     ("a name declared twice", "robtarget p3 :=", lambda t: t.replace("robtarget p3 :=", "robtarget p2 :="),
      "p2 is declared twice"),
+    ("ConfL without its switch", "ConfL", lambda t: t.replace("ConfL \\On;", "ConfL;"), "exactly one of"),
 ])
 def test_a_broken_module_fails_with_its_line(
     robot: Robot, written: tuple[str, np.ndarray], what: str, needle: str, change, message: str

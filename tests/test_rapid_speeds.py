@@ -39,7 +39,7 @@ def test_the_contact_moves_at_the_plans_speed(tool: str) -> None:
     (r,) = program.paths.values()
     text = program.modules[r.module]
     parsed = check_module(text)
-    moves = list(parsed.procedures.values())[0].calls[1:]  # GripLoad, then MoveJ p0 and the MoveLs
+    moves = [c for c in list(parsed.procedures.values())[0].calls if c.name in ("MoveJ", "MoveL")]
     assert [c.name for c in moves[1:]] == ["MoveL"] * (len(r.q) - 1)
     v_ori = parsed.value(moves[1].args[1])[1]  # deg/s
     targets = [parsed.value(c.args[0]) for c in moves]

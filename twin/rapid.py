@@ -227,6 +227,9 @@ def robtarget_module(
     lines.append(f"  PROC {name}()")
     n = len(targets)
     zone = zone_name(zone_mm)
+    # modal settings a previous program may have left: the configuration of every robtarget is kept on linear
+    # moves (the twin checked those joints), and the wrist is not let off its orientation near a singularity
+    lines += ["    ConfL \\On;", "    SingArea \\Off;"]
     if grip_load is not None:
         lines.append(f"    GripLoad {_load_name(wobj_name)};")
     lines.append(f"    MoveJ p0, v200, fine, {tool_name}\\WObj:={wobj_name};")
