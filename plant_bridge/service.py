@@ -13,6 +13,7 @@ import asyncio
 import gc
 import logging
 import time
+from collections.abc import Awaitable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,19 @@ class ServiceOptions:
     connect: tuple[str, ...] | None = None
     opcua_port: int | None = 4840  # the cell's own OPC UA server (None or 0: none)
     extra: dict = field(default_factory=dict)
+
+
+SHUTDOWN_STEP_S = 5.0  # [s] a part of the service that takes longer to stop is left, with a warning
+
+
+async def _bounded(stopping: Awaitable[object], what: str) -> None:
+    """Await one part's stop for at most `SHUTDOWN_STEP_S`: a part that hangs must not keep the service up."""
+    try:
+        await asyncio.wait_for(stopping, timeout=SHUTDOWN_STEP_S)
+    except TimeoutError:
+        log.warning("shutdown: %s did not stop in %g s; going on", what, SHUTDOWN_STEP_S)
+    except Exception as e:  # noqa: BLE001 - a part that fails to stop is named, the others still stop
+        log.warning("shutdown: %s: %s", what, e)
 
 
 class CellService:
@@ -190,27 +204,25 @@ class CellService:
         self.planning_pool.close()  # queued jobs dropped, workers terminated (a path in progress is not waited for)
         view = getattr(self, "operator_view", None)
         if view is not None:
-            try:
-                await view.stop()
-            except Exception as e:  # noqa: BLE001
-                log.warning("operators' view: %s", e)
+            await _bounded(view.stop(), "the operators' view")
         if getattr(self, "opcua", None) is not None:
-            await self.opcua.stop()
+            await _bounded(self.opcua.stop(), "the OPC UA server")
         if getattr(self, "operation", None) is not None:
-            await self.operation.stop()
-        for t in list(self._planning.values()) + self._tasks:
+            await _bounded(self.operation.stop(), "the PackML machine")
+        tasks = list(self._planning.values()) + self._tasks
+        for t in tasks:
             t.cancel()
-        for t in list(self._planning.values()) + self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001
-                pass
+        if tasks:
+            _, pending = await asyncio.wait(tasks, timeout=SHUTDOWN_STEP_S)
+            for t in pending:
+                log.warning("shutdown: task %s did not end in %g s after its cancel; going on", t.get_name(),
+                            SHUTDOWN_STEP_S)
         try:
             bus.event("info", f"cell {self.cell.cell_id} shutting down", code="down", source="service")
         except Exception:  # noqa: BLE001
             pass
         if plant is not None:
-            await plant.stop()
+            await _bounded(plant.stop(), "the simulated plant")
         if devices is not None:
             devices.stop()
         if book is not None:
