@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from twin.geometry import invert, matrix_to_quat, quat_to_matrix, transform
-from twin.rapid_syntax import Call, RapidError, RapidProgram, Ref, check_module, instruction
+from twin.rapid_syntax import ZONES, Call, RapidError, RapidProgram, Ref, check_module, instruction
 
 if TYPE_CHECKING:
     from twin.robot import Robot
@@ -142,8 +142,9 @@ def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] |
 
 
 # ----------------------------------------------------------------- robtarget modules
-_ZONES = {"z0": 0.3, "z1": 1, "z5": 5, "z10": 10, "z15": 15, "z20": 20, "z30": 30, "z40": 40, "z50": 50,
-          "z60": 60, "z80": 80, "z100": 100, "z150": 150, "z200": 200}
+_ZONES = {name: z[1] for name, z in ZONES.items() if name != "fine"}  # ABB's predefined zones: their pzone_tcp [mm]
+
+
 def zone_name(zone_mm: float) -> str:
     """The predefined zonedata nearest `zone_mm` ('fine' for 0)."""
     if zone_mm <= 0.0:

@@ -300,7 +300,8 @@ def _call(st: Any) -> Call:
 
 def _syntax_message(text: str, e: UnexpectedInput) -> str:
     line, col = getattr(e, "line", -1), getattr(e, "column", -1)
-    if isinstance(e, UnexpectedEOF) or line is None or line < 0:
+    ended = isinstance(e, UnexpectedToken) and e.token.type == "$END"
+    if isinstance(e, UnexpectedEOF) or line is None or line < 0 or ended:
         last = len(text.rstrip().splitlines()) or 1
         return f"line {last}: syntax error: the module ends too early (ENDPROC or ENDMODULE missing?)"
     if isinstance(e, UnexpectedToken) and "SEMICOLON" in e.expected:
@@ -309,9 +310,6 @@ def _syntax_message(text: str, e: UnexpectedInput) -> str:
         end_line = before.count("\n") + 1 if before else line
         return f"line {end_line}: syntax error: ';' expected after {before.splitlines()[-1].strip()!r}" \
             if before else f"line {line}: syntax error: ';' expected"
-    if isinstance(e, UnexpectedToken) and e.token.type == "$END":
-        last = len(text.rstrip().splitlines()) or 1
-        return f"line {last}: syntax error: the module ends too early (ENDPROC or ENDMODULE missing?)"
     if isinstance(e, UnexpectedToken):
         return f"line {line}, column {col}: syntax error: unexpected {str(e.token)!r}"
     if isinstance(e, UnexpectedCharacters):
@@ -353,7 +351,7 @@ def _check_value(program: RapidProgram, value: Any, type_: str, what: str, line:
         if got != type_:
             raise RapidError(f"line {value.line}: {what}: {value.name} is a {got}, a {type_} is needed")
         return
-    _unresolved(program, value, line)
+    _unresolved(program, value)
     resolved = program.value(value)
     ok, shape = _SHAPES[type_]
     if not ok(resolved):
@@ -366,13 +364,13 @@ def _check_value(program: RapidProgram, value: Any, type_: str, what: str, line:
         raise RapidError(f"line {line}: {what}: the tool's load has no mass (tload needs a mass above 0 kg)")
 
 
-def _unresolved(program: RapidProgram, value: Any, line: int) -> None:
+def _unresolved(program: RapidProgram, value: Any) -> None:
     """Names inside an aggregate must be declared (their shapes are checked with the whole)."""
     if isinstance(value, Ref):
         _type_of(program, value)
     elif isinstance(value, list):
         for v in value:
-            _unresolved(program, v, line)
+            _unresolved(program, v)
 
 
 _BY_LOWER = {k.lower(): k for k in INSTRUCTIONS}

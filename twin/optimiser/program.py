@@ -202,7 +202,7 @@ class ShoeProgram:
 
 def _module_text(
     cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
-    carried: Load | None = None, times_s: np.ndarray | None = None,
+    carried: Load | None = None, times_s: np.ndarray | None = None, tool_load: Load | None = None,
 ) -> str:
     tool = sol.task.tool
     T_fs = cell.T_flange_shoe()
@@ -214,7 +214,7 @@ def _module_text(
                f"each MoveL's \\V moves the contact on the shoe at {speed_mm_s:.0f} mm/s (slower where a joint "
                "or the reorientation must)")
     return robtarget_module(name, list(targets), confs, rapid_identifier(f"t_{tool.name}"), tool.T_base_contact,
-                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, gripper_load(cell), carried,
+                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, tool_load, carried,
                             None if times_s is None else segment_speeds(targets, times_s))
 
 
@@ -255,6 +255,7 @@ def optimise_paths(
                               ShoeSurface(surface.vertices, surface.faces))
     seed = np.asarray(q_seed if q_seed is not None else HOME_SEED, dtype=float)
     carried = shoe_load(cell, surface) if surface.is_volume else None  # a scan with holes: no GripLoad
+    held_by = gripper_load(cell)  # every stationary tool's tload
     results: dict[tuple[int, str], PathResult] = {}
     modules: dict[str, str] = {}
     for step in steps:
@@ -299,7 +300,7 @@ def optimise_paths(
                 contact_depths_m=ev.contact_depths if ev else None,
             )
             if name is not None:
-                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried, times)
+                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried, times, held_by)
             if progress is not None:
                 progress(f"{step.step} {path.name} on {step.tool}", sol.feasible)
     report = shoe_report(robot.name, cell.gripper.shoe_in_flange, list(results.values()))
