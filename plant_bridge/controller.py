@@ -28,6 +28,7 @@ from plant_bridge.session import Bus
 from plant_bridge.store import Store, StoredShoe
 from plant_bridge.work import Action, ShoeRun, Visit
 from twin.cell import Cell
+from twin.cell_tools import TOOLS_MODULE, tool_name, tooldata_value, tools_module
 from twin.errors import TwinError
 from twin.state import ShoeInCell, TwinState
 
@@ -68,6 +69,7 @@ class Controller:
         self._wake = asyncio.Event()
         self._seq = 0
         self.uploaded: set[str] = set()
+        self.tooldata_sent: dict[str, str] = {}  # tooldata name -> the value the robot's system module holds
 
     # ------------------------------------------------------------------ orders in
     def add_shoes(self, runs: list[ShoeRun]) -> None:
@@ -303,6 +305,24 @@ class Controller:
         shoe.state = "active"
         self._status(shoe, "arrived", "transfer")
 
+    async def _tool_on_robot(self, tool: str) -> None:
+        """The robot's system module of tool TCPs is there, and holds `tool` as calibrated now.
+
+        The first run uploads the whole module (`twin.cell_tools`); after a brush's radius was
+        measured, or a machine's pose, only that tool's PERS tooldata is written (`tooldata`), and
+        every path module on it follows without being uploaded again."""
+        if TOOLS_MODULE not in self.uploaded:
+            await self.devices.call("robot", "upload", {"module": TOOLS_MODULE, "text": tools_module(self.cell)},
+                                    timeout_s=30)
+            self.uploaded.add(TOOLS_MODULE)
+            self.tooldata_sent = {tool_name(t): tooldata_value(self.cell, t) for t in self.cell.tools}
+        name, value = tool_name(tool), tooldata_value(self.cell, tool)
+        if self.tooldata_sent.get(name) != value:
+            await self.devices.call("robot", "tooldata", {"name": name, "value": value}, timeout_s=30)
+            self.tooldata_sent[name] = value
+            self.bus.event("info", f"the robot's {name} follows {tool}'s calibration now", code="tooldata",
+                           source="controller")
+
     async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None, cmd_id: str) -> None:
         args: dict[str, Any] = dict(action.args)
         if action.device == "robot":
@@ -317,7 +337,9 @@ class Controller:
             elif action.command == "run":
                 tool = self.cell.tools.get(str(args.get("tool")))
                 if tool is not None and tool.kind == "roller":
-                    args["radius_mm"] = tool.radius_mm  # the calibrated TCP now: the robot follows it
+                    args["radius_mm"] = tool.radius_mm  # the calibrated TCP now (the robot follows its tooldata)
+                if tool is not None:
+                    await self._tool_on_robot(tool.name)
                 # the shoe it holds: a simulated plant presses its mesh into the tools (a real robot ignores it)
                 args["shoe"] = {"model": shoe.model, "size_eu": shoe.size_eu, "side": shoe.side, "mesh": shoe.mesh}
                 module = str(args.get("module"))

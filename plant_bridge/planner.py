@@ -38,7 +38,6 @@ from typing import Any
 from plant_bridge.errors import BridgeError
 from plant_bridge.messages import Order
 from plant_bridge.planning_pool import (
-    GENERIC_SHOE_KEY,
     JobResult,
     PlanningPool,
     ProgramJob,
@@ -60,7 +59,7 @@ from plant_bridge.program_store import ProgramStore
 from plant_bridge.work import Action, ShoeRun, split_visits
 from twin.cell import Cell
 from twin.errors import TwinError
-from twin.optimiser import ShoeProgram, module_name
+from twin.optimiser import ShoeProgram
 from twin.optimiser.program import calibration_digest, program_cache_key
 from twin.rapid import rename_module
 from twin.robot import load_robot
@@ -179,27 +178,29 @@ class Planner:
 
     def _runs(self, order: Order, plan: Any, cell: Cell, shoes: list[_Shoe],
               programs: dict[str, ShoeProgram]) -> list[ShoeRun]:
-        steps = plan_for_model(plan, self.ctx, order.shoe.model).to_json()["steps"]
+        plan_steps = plan_for_model(plan, self.ctx, order.shoe.model).to_json()["steps"]
         runs = []
         for shoe in shoes:
-            modules = self._modules(order, shoe, cell, programs.get(shoe.side))
+            program = programs.get(shoe.side)
+            modules = self._modules(order, shoe, cell, program)
             runs.append(ShoeRun(shoe_id=shoe.shoe_id, order_id=order.order_id, side=shoe.side,
                                 model=order.shoe.model, size_eu=order.shoe.size_eu,
                                 visits=split_visits(shoe.actions), modules=modules, priority=order.priority,
-                                steps=steps, mesh=None if order.mesh is None else str(order.mesh)))
+                                steps=_timed_steps(plan_steps, shoe, program),
+                                mesh=None if order.mesh is None else str(order.mesh)))
         return runs
 
     def _modules(self, order: Order, shoe: _Shoe, cell: Cell, program: ShoeProgram | None) -> dict[str, str]:
+        # (the module of each run is the generic program's, renamed for the shoe)
         """One verified RAPID module for every path the shoe's work runs (the optimiser, paper sections 6-8)."""
         modules: dict[str, str] = {}
         for a in shoe.robot_runs:
             tool, path = str(a.args["tool"]), str(a.args["path"])
-            text = None if program is None else program.modules.get(module_name(GENERIC_SHOE_KEY, a.step_index, path))
+            name = None if program is None else program.module_for(a.step_index, path)
+            text = None if name is None else program.modules.get(name)  # type: ignore[union-attr]
             if text is None:
                 raise PlanningError(f"shoe {order.order_id} ({shoe.side}) step {a.step} with {tool}: path {path} has "
                                     "no module")
-            if cell.tool(tool).kind == "roller":
-                a.args["plan_radius_mm"] = cell.tool(tool).radius_mm  # the TCP the module was made for
             modules[str(a.args["module"])] = rename_module(text, str(a.args["module"]))
         return modules
 
@@ -387,3 +388,18 @@ def _actions(work: Any) -> list[Action]:
         )
         for a in work.actions
     ]
+
+
+def _timed_steps(steps: list[dict[str, Any]], shoe: _Shoe, program: ShoeProgram | None) -> list[dict[str, Any]]:
+    """The plan's steps, each contact step with `path_s` {path: seconds}: how long its optimised modules run on the
+    controller (what the scheduler times the step by, instead of the templates' length at the cell's speed)."""
+    if program is None or not program.durations_s:
+        return steps
+    out = [dict(s) for s in steps]
+    for a in shoe.robot_runs:
+        i, path = a.step_index, str(a.args["path"])
+        name = program.module_for(i, path)
+        seconds = None if name is None else program.durations_s.get(name)
+        if seconds is not None and 0 <= i < len(out):
+            out[i].setdefault("path_s", {})[path] = round(float(seconds), 4)
+    return out

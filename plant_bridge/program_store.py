@@ -51,7 +51,7 @@ class StoredProgram:
 def modules_only(program: ShoeProgram) -> ShoeProgram:
     """The program without its paths and report (what the service keeps in memory: the modules, some 10 kB a path)."""
     return ShoeProgram(program.model, program.size_eu, program.side, program.method, program.shoe_key, {},
-                       dict(program.modules), {})
+                       dict(program.modules), {}, dict(program.durations_s), dict(program.names))
 
 
 class _Modules(msgspec.Struct):
@@ -61,6 +61,8 @@ class _Modules(msgspec.Struct):
     method: str
     shoe_key: str
     modules: dict[str, str]
+    durations_s: dict[str, float] = {}
+    names: list[tuple[int, str, str]] = []
 
 
 class _ModulesFile(msgspec.Struct):
@@ -105,7 +107,9 @@ def encode_program(program: ShoeProgram, key: str = "", calibration: str = "", m
         "format": FORMAT, "key": key, "calibration": calibration, "made_unix": made_unix,
         "program": {"model": program.model, "size_eu": float(program.size_eu), "side": program.side,
                     "method": program.method, "shoe_key": program.shoe_key, "paths": paths,
-                    "modules": dict(program.modules), "report": program.report},
+                    "modules": dict(program.modules), "report": program.report,
+                    "durations_s": dict(program.durations_s),
+                    "names": [[i, path, name] for (i, path), name in program.names.items()]},
     }
     return _encoder.encode(doc)
 
@@ -121,7 +125,8 @@ def decode_program(data: bytes, modules: bool = False) -> StoredProgram:
             if head.format != FORMAT:
                 raise ValueError(f"not a program file of format {FORMAT}")
             m = head.program
-            program = ShoeProgram(m.model, float(m.size_eu), m.side, m.method, m.shoe_key, {}, m.modules, {})
+            program = ShoeProgram(m.model, float(m.size_eu), m.side, m.method, m.shoe_key, {}, m.modules, {},
+                                  m.durations_s, {(int(i), str(path)): str(name) for i, path, name in m.names})
             return StoredProgram(head.key, program, head.calibration, head.made_unix)
         doc = msgspec.msgpack.decode(data)
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
@@ -132,7 +137,8 @@ def decode_program(data: bytes, modules: bool = False) -> StoredProgram:
             r = PathResult(**{k: _array(v) for k, v in entry.items()})
             paths[(r.step_index, r.path)] = r
         program = ShoeProgram(p["model"], float(p["size_eu"]), p["side"], p["method"], p["shoe_key"], paths,
-                              dict(p["modules"]), p["report"])
+                              dict(p["modules"]), p["report"], dict(p.get("durations_s") or {}),
+                              {(int(i), str(path)): str(name) for i, path, name in p.get("names") or []})
         return StoredProgram(str(doc["key"]), program, str(doc["calibration"]), float(doc["made_unix"]))
     except (msgspec.DecodeError, msgspec.ValidationError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"not a stored program: {e}") from None

@@ -113,14 +113,17 @@ def _pose_mm(groups: Sequence[str]) -> np.ndarray:
     return pose([x / 1000.0 for x in v[:3]], v[3:7])
 
 
-def rapid_flange_poses(module: str) -> tuple[list[np.ndarray], list[tuple[int, ...]], np.ndarray]:
+def rapid_flange_poses(module: str, system: str = "") -> tuple[list[np.ndarray], list[tuple[int, ...]], np.ndarray]:
     """(T_base_flange of every robtarget in order, their confdata, the stationary tool's frame) of a
     robtarget module: a stationary tool (tooldata robhold FALSE: its frame in the base), a robot-held
     work object (wobjdata robhold TRUE: uframe and oframe in the flange), robtargets the tool's frame
-    in the object frame; so T_base_flange = T_tool inv(T_target) inv(T_uframe T_oframe)."""
+    in the object frame; so T_base_flange = T_tool inv(T_target) inv(T_uframe T_oframe). The tool the
+    moves name is declared in the module or, as a PERS of the task, in the system module `system`."""
     import re
 
-    tool = re.search(rf"tooldata\s+\w+\s*:=\s*\[FALSE,{_POSE}", module)
+    used = re.search(r"^\s*Move[JL]\s+p0\s*,\s*\w+\s*,\s*\w+\s*,\s*(\w+)", module, re.M)
+    assert used, "the first move names its tool"
+    tool = re.search(rf"tooldata\s+{used.group(1)}\s*:=\s*\[FALSE,{_POSE}", module + "\n" + system, re.I)
     wobj = re.search(rf"wobjdata\s+\w+\s*:=\s*\[TRUE,TRUE,\"[^\"]*\",{_POSE},{_POSE}", module)
     assert tool and wobj, "a stationary tool and a robot-held work object"
     T_tool = _pose_mm(tool.groups())
@@ -214,7 +217,7 @@ def _quadrant(angle_rad: float) -> int:
 
 
 def program_breaches(report: dict[str, Any], modules: dict[str, str], steps: Sequence[Any], mesh: Any,
-                     shoe_model: str = "oxford", samples: np.ndarray | None = None) -> list[str]:
+                     shoe_model: str = "oxford", samples: np.ndarray | None = None, system: str = "") -> list[str]:
     """Every feasible path of an optimiser report, against an oracle of its own; one line a breach.
 
     Uses from the report only each path's joints and module name; `steps` are the optimiser's input
@@ -224,7 +227,8 @@ def program_breaches(report: dict[str, Any], modules: dict[str, str], steps: Seq
     point on the tool's working surface (cell.toml: a roller's felt pressed by force/compliance, the
     sponge's face pressed by its depth, the gun's stand-off), the mesh's own normal there against
     the tool's direction within the template's tilt and the step's tolerance; on a roller, no part of
-    the mesh lies deeper in the felt than the pressing depth (+1 mm)."""
+    the mesh lies deeper in the felt than the pressing depth (+1 mm). `system`: the system module
+    of the tools' PERS tooldata that the path modules use."""
     cell = config()
     T_fs = T_flange_shoe(cell)
     samples = surface_samples(mesh) if samples is None else samples
@@ -244,7 +248,7 @@ def program_breaches(report: dict[str, Any], modules: dict[str, str], steps: Seq
             if q.shape != (len(path.points), 6):
                 out.append(f"{where}: {q.shape[0]} joint vectors for {len(path.points)} points")
                 continue
-            flanges, confs, T_tool = rapid_flange_poses(modules[entry["module"]])
+            flanges, confs, T_tool = rapid_flange_poses(modules[entry["module"]], system)
             out += _tool_frame_breaches(where, g, T_tool)
             if len(flanges) != len(q):
                 out.append(f"{where}: {len(flanges)} robtargets for {len(q)} joint vectors")

@@ -12,8 +12,10 @@ from plant_bridge.messages import decode_order
 from plant_bridge.planner import Planner
 from twin.calibration import load_calibrated_cell
 from twin.cell import load_cell
+from twin.cell_tools import tools_module
 from twin.optimiser import check_report
 from twin.rapid import read_module
+from twin.rapid_syntax import check_module
 from twin.robot import load_robot
 from twin.templates import project_all
 
@@ -31,7 +33,8 @@ def _toe_program(cell, order_id: str):
     runs = planner.plan_order(order)
     (name, text), = runs[0].modules.items()
     plan = planner.resolve_plan(order)
-    return planner._program(order, "right", plan), read_module(text, load_robot(cell))
+    return planner._program(order, "right", plan), read_module(text, load_robot(cell),
+                                                               loaded=[check_module(tools_module(cell))])
 
 
 def _distance_to_roller_axis(cell, points: np.ndarray) -> np.ndarray:
@@ -68,7 +71,7 @@ def test_moved_machine_is_found_and_the_next_path_follows(tmp_path: Path, capsys
         assert np.allclose(_distance_to_roller_axis(cell, tcp), pressed_radius, atol=5e-4)
         # and the module the robot runs puts the shoe's targets there
         toe = project_all(cell, "oxford", 42, "right")["toe"]
-        for q, target, p in zip(module.q, toe.points, tcp, strict=True):
+        for q, target, p in zip(module.q[1:-1], toe.points, tcp, strict=True):  # between the approach and retract
             T_shoe = robot.fk(q) @ cell.T_flange_shoe()
             assert np.linalg.norm(T_shoe[:3, :3] @ target + T_shoe[:3, 3] - p) < 5e-4
     # the path made for the calibrated cell is not on the nominal felt: it followed the machine

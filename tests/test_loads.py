@@ -12,6 +12,7 @@ import pytest
 import trimesh
 
 from twin.cell import load_cell
+from twin.cell_tools import tools_module
 from twin.geometry import quat_to_matrix
 from twin.loads import gripper_load, shoe_load
 from twin.optimiser import StepSpec, optimise_paths
@@ -63,13 +64,14 @@ def test_a_path_module_carries_the_gripper_in_tload_and_sets_the_shoe_by_griploa
     program = optimise_paths(cell, robot, "oxford", 42.0, "right", [step], q_seed=TaughtPositions(cell, robot).q_home)
     assert program.feasible, program.reasons
     (text,) = program.modules.values()
-    parsed = check_module(text)
-    tool = next(d for d in parsed.declarations.values() if d.type == "tooldata")
-    tload = parsed.value(tool.value)[2]
+    system = check_module(tools_module(cell))  # the tools' PERS tooldata: the task's, not the path module's
+    parsed = check_module(text, [system])
+    tool = next(d for d in system.declarations.values() if d.type == "tooldata")
+    tload = system.value(tool.value)[2]
     assert tload[0] == pytest.approx(cell.gripper.mass_kg)
     np.testing.assert_allclose(np.asarray(tload[1]) / 1000.0, cell.gripper.cog, atol=1e-4)
     calls = [c.name for c in next(iter(parsed.procedures.values())).calls]
     assert calls[:4] == ["ConfL", "SingArea", "GripLoad", "MoveJ"]
     volume = shoe_mesh(cell, "oxford", 42.0, "right").volume
-    m = read_module(text, robot)
+    m = read_module(text, robot, loaded=[system])
     assert m.grip_load_kg == pytest.approx(volume * cell.gripper.load_density_kg_m3, rel=1e-3)

@@ -11,6 +11,7 @@ from plant_bridge.cli import main
 from twin.cell import load_cell
 from twin.optimiser import check_report
 from twin.rapid import read_module
+from twin.rapid_syntax import check_module
 from twin.robot import load_robot
 
 POINT_KEYS = {"target", "normal", "axis", "joints", "tcp", "contact_depth_mm"}  # CONTRACT.md section 6
@@ -39,8 +40,10 @@ def test_tool_path_pairs_write_the_contract_report_and_modules(tmp_path: Path, c
     assert check_report(report, robot) == []
     mods = sorted(out.glob("*.mod"))
     assert [m.name for m in mods] == sorted(Path(m).name for m in summary["modules"])
+    # the tools' PERS tooldata come as a system module beside them; the path modules need it loaded
+    system = [check_module((out / "cell_tools.sys").read_text())]
     for m in mods:
-        assert read_module(m.read_text(), robot).name == m.stem
+        assert read_module(m.read_text(), robot, loaded=system).name == m.stem
 
 
 def test_a_library_plan_runs_and_infeasible_paths_exit_3_with_reasons(tmp_path: Path, capsys) -> None:

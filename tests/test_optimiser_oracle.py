@@ -30,12 +30,14 @@ from tests.fk_oracle import (
 )
 from tests.scans import scan_of
 from twin.cell import Cell, load_cell
+from twin.cell_tools import tools_module
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
 from twin.optimiser.tasks import default_tilt_deg
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
+SYSTEM = tools_module(load_cell())  # the tools' PERS tooldata, the task's system module
 EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
 
 
@@ -86,7 +88,7 @@ def test_a_last_meets_the_oracle_on_every_tool(last_program) -> None:  # noqa: A
     feasible = {(r.tool, r.path) for r in program.paths.values() if r.feasible}
     assert {t for t, _ in feasible} == {"hard-brush", "soft-brush", "sponge", "spray-gun"}
     assert ("spray-gun", "vamp") in feasible
-    assert program_breaches(program.report, program.modules, steps, mesh) == []
+    assert program_breaches(program.report, program.modules, steps, mesh, system=SYSTEM) == []
 
 
 def test_a_free_form_mesh_meets_the_oracle(cell: Cell, robot: Robot) -> None:
@@ -95,7 +97,7 @@ def test_a_free_form_mesh_meets_the_oracle(cell: Cell, robot: Robot) -> None:
     program = optimise_paths(cell, robot, "oxford", 42, "right", steps, mesh_path=EXAMPLE_MESH)
     assert sum(r.feasible for r in program.paths.values()) >= 4
     mesh = shoe_mesh(cell, "oxford", 42, "right", EXAMPLE_MESH)
-    assert program_breaches(program.report, program.modules, steps, mesh) == []
+    assert program_breaches(program.report, program.modules, steps, mesh, system=SYSTEM) == []
 
 
 def test_the_oracle_finds_what_is_wrong(last_program) -> None:  # noqa: ANN001
@@ -104,20 +106,20 @@ def test_the_oracle_finds_what_is_wrong(last_program) -> None:  # noqa: ANN001
     # a joint off by a tenth of a degree: the robtarget no longer resolves to it
     report = copy.deepcopy(program.report)
     report["paths"][0]["points"][3]["joints"][1] += math.radians(0.1)
-    found = program_breaches(report, program.modules, steps, mesh, samples=samples)
+    found = program_breaches(report, program.modules, steps, mesh, samples=samples, system=SYSTEM)
     assert any("point 4" in b and "robtarget" in b for b in found)
     assert any("point 4" in b and "felt" in b for b in found)
     # pressed harder than the optimiser was told: the felt is not where the shoe is
     harder = [dataclasses.replace(steps[0], force_n=50.0), *steps[1:]]
     assert any("off the pressed felt" in b for b in program_breaches(program.report, program.modules, harder, mesh,
-                                                                     samples=samples))
+                                                                     samples=samples, system=SYSTEM))
     # a tighter tolerance than the polish was optimised with
     tight = [*steps[:3], dataclasses.replace(steps[3], orientation_tolerance_deg=0.0)]
-    found = program_breaches(program.report, program.modules, tight, mesh, samples=samples)
+    found = program_breaches(program.report, program.modules, tight, mesh, samples=samples, system=SYSTEM)
     assert all("soft-brush" in b for b in found)
     # another shoe's surface: the template's points are not where the tools are
     other = shoe_mesh(load_cell(), "oxford", 40, "left")
-    assert len(program_breaches(program.report, program.modules, steps, other)) > 50
+    assert len(program_breaches(program.report, program.modules, steps, other, system=SYSTEM)) > 50
 
 
 def test_a_free_form_report_carries_the_true_normal_the_axis_and_the_tolerance(

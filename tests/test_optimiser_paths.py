@@ -17,6 +17,7 @@ import numpy as np
 
 from tests.fk_oracle import program_breaches
 from twin.cell import Cell, load_cell
+from twin.cell_tools import tools_module
 from twin.optimiser import StepSpec, check_report, optimise_paths
 from twin.optimiser.tasks import default_tilt_deg
 from twin.paths import ProjectedPath
@@ -24,6 +25,7 @@ from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
+SYSTEM = tools_module(load_cell())  # the tools' PERS tooldata, the task's system module
 EXAMPLE_MESH = Path(__file__).resolve().parent.parent / "examples" / "scan-oxford-42.stl"
 TOOLS = (("hard-brush", 40.0), ("soft-brush", 25.0), ("sponge", None), ("spray-gun", None))
 REASON = re.compile(r"point \d+ of \d+ \(target \[.*\] mm in the shoe\): "
@@ -50,7 +52,7 @@ def _check_program(program, robot: Robot, steps: list[StepSpec] | None = None, m
     """`program` a ShoeProgram; with `steps` and the shoe's `mesh`, also against the independent oracle."""
     assert check_report(program.report, robot) == []
     if steps is not None:
-        assert program_breaches(program.report, program.modules, steps, mesh) == []
+        assert program_breaches(program.report, program.modules, steps, mesh, system=SYSTEM) == []
     for r in program.paths.values():
         if r.feasible:
             assert np.all(np.isfinite(r.q))

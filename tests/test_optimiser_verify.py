@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.rapid_modules import with_path
 from twin.cell import Cell
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths, verify_in_twin
 from twin.optimiser.tasks import default_tilt_deg
@@ -43,7 +44,7 @@ def test_a_path_moved_into_the_machine_is_caught(cell: Cell, robot: Robot, progr
     r = program.paths[key]
     # the same joints with joint 1 turned 12 degrees: the shoe swings into the roller and the shaft
     shifted = dataclasses.replace(r, q=r.q + np.radians([-12.0, 0, 0, 0, 0, 0]))
-    bad = dataclasses.replace(program, paths={key: shifted})
+    bad = with_path(cell, robot, program, key, shifted)  # the module of those joints: the twin runs modules
     problems = verify_in_twin(cell, robot, bad, mesh).problems
     assert problems and all(p.startswith("step 1 brush toe on hard-brush, point ") for p in problems)
     assert any("the shoe touches machine:brushing-machine" in p for p in problems)

@@ -10,12 +10,14 @@ slower, the plan is slower too (`path_times`), and the module may not be faster 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from twin.cell import load_cell
+from twin.cell_tools import tools_module
 from twin.geometry import quat_to_matrix
 from twin.optimiser import StepSpec, optimise_paths
 from twin.rapid import read_module
@@ -38,12 +40,17 @@ def test_the_contact_moves_at_the_plans_speed(tool: str) -> None:
     assert program.feasible, program.reasons
     (r,) = program.paths.values()
     text = program.modules[r.module]
-    parsed = check_module(text)
-    moves = [c for c in list(parsed.procedures.values())[0].calls if c.name in ("MoveJ", "MoveL")]
+    system = [check_module(tools_module(cell))]
+    parsed = check_module(text, system)
+    every = [c for c in list(parsed.procedures.values())[0].calls if c.name in ("MoveJ", "MoveL")]
+    # the path's own moves: onto p0 (the approach from pIn), then p1 ... (the retract to pOut after them)
+    assert [c.args[0].name for c in every] == ["pIn", *(f"p{i}" for i in range(len(r.q))), "pOut"]
+    moves = every[1:-1]
     assert [c.name for c in moves[1:]] == ["MoveL"] * (len(r.q) - 1)
     v_ori = parsed.value(moves[1].args[1])[1]  # deg/s
     targets = [parsed.value(c.args[0]) for c in moves]
-    module = read_module(text, robot, r.q[0])
+    read = read_module(text, robot, r.q[0], loaded=system)
+    module = dataclasses.replace(read, q=read.q[1:-1], speeds_mm_s=read.speeds_mm_s[1:-1])
     shoe = paths["toe"].points * 1000.0  # mm: where the contact slides on the shoe
     contact_speeds, total = [], 0.0
     for i in range(1, len(targets)):

@@ -19,11 +19,14 @@ import pytest
 import trimesh
 
 from tests import fk_oracle
-from twin.cell import Cell
+from tests.rapid_modules import with_path
+from twin.cell import Cell, load_cell
+from twin.cell_tools import tools_module
 from twin.optimiser import ShoeProgram, StepSpec, optimise_paths
 from twin.optimiser.path_result import PathResult
-from twin.optimiser.verify import Verification, twin_depths_into_report, verify_in_twin
-from twin.robot import Robot
+from twin.optimiser.verify import Verification, controller_motion, twin_depths_into_report, verify_in_twin
+from twin.rapid_syntax import check_module
+from twin.robot import Robot, load_robot
 from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
@@ -89,7 +92,9 @@ def _moved(robot: Robot, cell: Cell, r: PathResult, toward_shoe_m: float) -> Pat
 
 
 def _only(program: ShoeProgram, key: tuple[int, str], r: PathResult) -> ShoeProgram:
-    return dataclasses.replace(program, paths={key: r})
+    """Only path `key`, as `r` says: its module made of r's joints (the twin judges what the controller runs)."""
+    cell = load_cell()
+    return with_path(cell, load_robot(cell), program, key, r)
 
 
 def _depth_line(problems: list[str], where: str) -> tuple[float, float]:
@@ -102,15 +107,19 @@ def _depth_line(problems: list[str], where: str) -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------------- a feasible program passes
-def test_a_feasible_program_is_verified_at_its_planned_depths(program: ShoeProgram, verified: Verification,
-                                                              samples: np.ndarray) -> None:
+def test_a_feasible_program_is_verified_at_its_planned_depths(cell: Cell, robot: Robot, program: ShoeProgram,
+                                                              verified: Verification, samples: np.ndarray) -> None:
     assert verified.ok and verified.problems == [] and not list(verified)
+    system = [check_module(tools_module(cell))]
     for key, r in program.paths.items():
         d = verified.depths_mm[key]
         assert d is not None and d.shape == (len(r.q),)
         assert np.all(np.abs(d - r.depth_m * 1000.0) <= 1.0), (key, d)
+        # the twin measures where the controller takes the shoe: the module's robtargets (written to 0.001 mm)
+        q_run = controller_motion(program.modules[r.module], robot, r.q[0], system).path_q
+        assert np.abs(q_run - r.q).max() < 1e-5
         for i in range(0, len(r.q), 7):  # the twin's depth against the mesh's own samples
-            want = oracle_depth_mm(r.tool, r.q[i], samples)
+            want = oracle_depth_mm(r.tool, q_run[i], samples)
             sag = FELT_SAG_MM if r.tool != "sponge" else 1e-4
             assert want - sag <= d[i] and d[i] - want <= SAMPLE_TOL_MM, (key, i, d[i], want)
 

@@ -229,6 +229,8 @@ class Motion:
     path_speed: float = 0.10
     transfer_speed_fraction: float = 0.6
     settle_s: float = 0.3
+    standoff: float = 0.03  # [m] a contact path starts and ends this far back from its tool along the tool's axis
+    approach_speed: float = 0.05  # [m/s] the approach onto the pressed first point, and the retract
 
 
 @dataclass(frozen=True)
@@ -494,7 +496,12 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         path_speed=float(mo.get("path_speed", 0.10)),
         transfer_speed_fraction=float(mo.get("transfer_speed_fraction", 0.6)),
         settle_s=float(mo.get("settle_s", 0.3)),
+        standoff=float(mo.get("standoff", 0.03)),
+        approach_speed=float(mo.get("approach_speed", 0.05)),
     )
+    if not (0.0 < motion.standoff <= 0.2 and 0.0 < motion.approach_speed <= 0.5):
+        raise ConfigError(f"{where} [motion]", "standoff must be in (0, 0.2] m and approach_speed in (0, 0.5] m/s, "
+                                               f"got {motion.standoff} and {motion.approach_speed}")
 
     robot_file = cdir / str(c.get("robot", "robot.toml"))
     robot_config = _read_toml(robot_file) if robot_file.exists() else {}

@@ -33,6 +33,8 @@ if TYPE_CHECKING:
     from twin.robot import Robot
 
 __all__ = [
+    "Approach",
+    "PATH_TARGET",
     "Load",
     "MIN_TCP_SPEED_MM_S",
     "V_ORI_DEG_S",
@@ -43,7 +45,9 @@ __all__ = [
     "robtarget_module",
     "read_module",
     "rapid_identifier",
+    "pose_text",
     "confdata",
+    "conf_matches",
     "zone_name",
 ]
 
@@ -71,6 +75,19 @@ class Load:
 _PLACEHOLDER_TLOAD = "[1,[0,0,1],[1,0,0,0],0,0,0]"
 MIN_TCP_SPEED_MM_S = 0.1  # a MoveL's \V below this is written as this
 V_ORI_DEG_S = 500.0  # the reorientation speed of the modules' speeddata (vPath's v_ori, the controller's default)
+
+
+@dataclass(frozen=True)
+class Approach:
+    """A contact path's way on and off: the TCP (in the work object's frame) and confdata at the stand-off before
+    the first point and after the last, and the speed [mm/s] of those two linear moves."""
+
+    start: tuple[np.ndarray, tuple[int, int, int, int]]
+    end: tuple[np.ndarray, tuple[int, int, int, int]]
+    speed_mm_s: float
+
+
+PATH_TARGET = re.compile(r"p\d+", re.I)  # the robtargets of a path's points (pIn, pOut: its approach and retract)
 
 
 @dataclass(frozen=True)
@@ -113,7 +130,8 @@ def joint_module(name: str, q: Sequence[Sequence[float]], speed_mm_s: float = 10
     return "\n".join(lines)
 
 
-def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] | None = None) -> RapidModule:
+def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] | None = None,
+                loaded: Sequence[RapidProgram] = ()) -> RapidModule:
     """The joints a controller would run for a module's moves, in order.
 
     The module is parsed and checked first (`twin.rapid_syntax.check_module`: syntax, names,
@@ -121,9 +139,10 @@ def read_module(text: str, robot: Robot | None = None, q_seed: Sequence[float] |
     MoveL/MoveJ are resolved through their tooldata, wobjdata, robtargets and confdata with
     `robot`'s inverse kinematics (default: the robot of the default cell configuration),
     starting next to `q_seed`: a target out of reach, or reached only in another configuration
-    than its confdata, fails with the line of its move.
+    than its confdata, fails with the line of its move. `loaded`: the task's other modules (the
+    cell's system module of tooldata, `twin.cell_tools`), whose global data the module may use.
     """
-    program = check_module(text)
+    program = check_module(text, loaded)
     moves = [c for proc in program.procedures.values() for c in proc.calls
              if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ")]
     if not moves:
@@ -175,7 +194,8 @@ def confdata(robot: Robot, q: Sequence[float]) -> tuple[int, int, int, int]:
     return _quadrant(q[0]), _quadrant(q[3]), _quadrant(q[5]), int(cfx)
 
 
-def _pose_text(T: np.ndarray) -> str:
+def pose_text(T: np.ndarray) -> str:
+    """A 4x4 pose [m] as RAPID's pose `[[x,y,z] mm,[q1,q2,q3,q4]]`."""
     p = T[:3, 3] * 1000.0
     w, x, y, z = matrix_to_quat(T[:3, :3])
     return f"[[{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}],[{w:.9f},{x:.9f},{y:.9f},{z:.9f}]]"
@@ -186,7 +206,7 @@ def robtarget_module(
     targets: Sequence[np.ndarray],
     confs: Sequence[tuple[int, int, int, int]],
     tool_name: str,
-    T_base_tool: np.ndarray,
+    T_base_tool: np.ndarray | None,
     wobj_name: str,
     T_flange_wobj: np.ndarray,
     speed_mm_s: float = 100.0,
@@ -195,17 +215,23 @@ def robtarget_module(
     tool_load: Load | None = None,
     grip_load: Load | None = None,
     speeds_mm_s: Sequence[float] | None = None,
+    approach: Approach | None = None,
 ) -> str:
     """A module for a stationary tool and a robot-held work object.
 
     `targets` are the TCP (the tool's frame, T_base_tool) in the work object's frame,
-    4x4 [m]; `T_flange_wobj` the work object in the flange frame (uframe; oframe is the
+    4x4 [m]; `T_base_tool` None: the tooldata `tool_name` is not declared here but is the task's
+    (the cell's system module, `twin.cell_tools`), so an update of it moves this path too.
+    `T_flange_wobj` the work object in the flange frame (uframe; oframe is the
     identity). The first point is approached with MoveJ at v200, the rest run with MoveL
     at `speed_mm_s` (speeddata vPath), zone `zone_mm` between points, fine at both ends.
     `tool_load` is the stationary tool's tload: by ABB's rule the load of the gripper that
     holds the work object (None: a 1 kg placeholder); `grip_load`, the work object the robot
     carries, is declared and set by GripLoad before the first move. `speeds_mm_s` (one a
-    target; the first is not used) give each MoveL its own TCP speed (`\\V`).
+    target; the first is not used) give each MoveL its own TCP speed (`\\V`). `approach`: the
+    path starts with a MoveJ to `pIn` (the first target backed off along the tool's axis), a
+    MoveL onto the first target (pressed to its depth) at the approach's speed, and ends with a
+    MoveL back out to `pOut`; path targets stay `p0` ... (`PATH_TARGET`).
     """
     for ident in (name, tool_name, wobj_name):
         if not _IDENT.fullmatch(ident):
@@ -216,14 +242,20 @@ def robtarget_module(
     for c in comment.splitlines():
         lines.append(f"  ! {c}")
     tload = tool_load.text() if tool_load is not None else _PLACEHOLDER_TLOAD
-    lines.append(f"  LOCAL PERS tooldata {tool_name} := [FALSE,{_pose_text(T_base_tool)},{tload}];")
+    if T_base_tool is not None:
+        lines.append(f"  LOCAL PERS tooldata {tool_name} := [FALSE,{pose_text(T_base_tool)},{tload}];")
     if grip_load is not None:
         lines.append(f"  LOCAL PERS loaddata {_load_name(wobj_name)} := {grip_load.text()};")
-    lines.append(f"  LOCAL PERS wobjdata {wobj_name} := [TRUE,TRUE,\"\",{_pose_text(T_flange_wobj)},"
+    lines.append(f"  LOCAL PERS wobjdata {wobj_name} := [TRUE,TRUE,\"\",{pose_text(T_flange_wobj)},"
                  "[[0,0,0],[1,0,0,0]]];")
     lines.append(f"  LOCAL CONST speeddata vPath := [{speed_mm_s:.1f},500,5000,1000];")
+    if approach is not None:
+        lines.append(f"  LOCAL CONST speeddata vApproach := [{approach.speed_mm_s:.1f},500,5000,1000];")
+        for label, (T, cf) in (("pIn", approach.start), ("pOut", approach.end)):
+            lines.append(f"  LOCAL CONST robtarget {label} := [{pose_text(np.asarray(T))[1:-1]},"
+                         f"[{cf[0]},{cf[1]},{cf[2]},{cf[3]}],[9E9,9E9,9E9,9E9,9E9,9E9]];")
     for i, (T, cf) in enumerate(zip(targets, confs, strict=True)):
-        lines.append(f"  LOCAL CONST robtarget p{i} := [{_pose_text(np.asarray(T))[1:-1]},"
+        lines.append(f"  LOCAL CONST robtarget p{i} := [{pose_text(np.asarray(T))[1:-1]},"
                      f"[{cf[0]},{cf[1]},{cf[2]},{cf[3]}],[9E9,9E9,9E9,9E9,9E9,9E9]];")
     lines.append(f"  PROC {name}()")
     n = len(targets)
@@ -233,12 +265,18 @@ def robtarget_module(
     lines += ["    ConfL \\On;", "    SingArea \\Off;"]
     if grip_load is not None:
         lines.append(f"    GripLoad {_load_name(wobj_name)};")
-    lines.append(f"    MoveJ p0, v200, fine, {tool_name}\\WObj:={wobj_name};")
+    on = f"{tool_name}\\WObj:={wobj_name}"
+    if approach is not None:  # onto the path along the tool's axis, pressing to the depth on the way
+        lines += [f"    MoveJ pIn, v200, fine, {on};", f"    MoveL p0, vApproach, fine, {on};"]
+    else:
+        lines.append(f"    MoveJ p0, v200, fine, {on};")
     if speeds_mm_s is not None and len(speeds_mm_s) != n:
         raise RapidError("one speed for every robtarget")
     for i in range(1, n):
         v = "" if speeds_mm_s is None else f"\\V:={max(float(speeds_mm_s[i]), MIN_TCP_SPEED_MM_S):.1f}"
-        lines.append(f"    MoveL p{i}, vPath{v}, {'fine' if i == n - 1 else zone}, {tool_name}\\WObj:={wobj_name};")
+        lines.append(f"    MoveL p{i}, vPath{v}, {'fine' if i == n - 1 else zone}, {on};")
+    if approach is not None:
+        lines.append(f"    MoveL pOut, vApproach, fine, {on};")
     lines += ["  ENDPROC", "ENDMODULE", ""]
     return "\n".join(lines)
 
@@ -283,7 +321,7 @@ def _default_robot() -> Robot:
 _CONF_SLACK_RAD = math.radians(1.0)  # a joint this near a quadrant's edge may round into its neighbour
 
 
-def _conf_matches(robot: Robot, q: np.ndarray, conf: tuple[int, ...]) -> bool:
+def conf_matches(robot: Robot, q: np.ndarray, conf: tuple[int, ...]) -> bool:
     """Whether joints q have confdata `conf`: cfx equal, each quadrant equal or, within 1 degree of their common
     edge, its neighbour (the rounding of a joint written at 90 degrees)."""
     mine = confdata(robot, q)
@@ -330,7 +368,7 @@ def _read_cartesian(program: RapidProgram, moves: list[Call], robot: Robot | Non
         sols = robot.ik(T_flange, prev)
         if not sols:
             raise RapidError(f"{where}: the target is out of the robot's reach")
-        fits = [s_ for s_ in sols if _conf_matches(robot, s_, conf)]  # nearest the previous point first
+        fits = [s_ for s_ in sols if conf_matches(robot, s_, conf)]  # nearest the previous point first
         if not fits:
             have = sorted({confdata(robot, s_) for s_ in sols})
             raise RapidError(f"{where}: no configuration reaches it with confdata {list(conf)} (the robot reaches "

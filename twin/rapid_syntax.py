@@ -23,8 +23,10 @@ of the move.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,10 +84,22 @@ class RapidProgram:
     name: str
     declarations: dict[str, Declaration] = field(default_factory=dict)  # by lower-case name
     procedures: dict[str, Procedure] = field(default_factory=dict)  # by lower-case name, in the module's order
+    attributes: tuple[str, ...] = ()  # the module's attributes, upper case: ("SYSMODULE",)
+    # the global data of the other modules loaded in the task (system modules), by lower-case name
+    globals: dict[str, Declaration] = field(default_factory=dict)
 
     def declaration(self, name: str) -> Declaration | None:
-        """The data declared under `name` (RAPID's names are case-insensitive)."""
-        return self.declarations.get(name.lower())
+        """The data declared under `name` here, else a global of another module in the task (RAPID's names are
+        case-insensitive)."""
+        key = name.lower()
+        d = self.declarations.get(key)
+        return d if d is not None else self.globals.get(key)
+
+    def global_data(self) -> dict[str, Declaration]:
+        """What this module declares for the task's other modules: its data not LOCAL, by lower-case name, with
+        their values resolved (a global's value is read without this module)."""
+        return {k: dataclasses.replace(d, value=self.value(d.value) if d.value is not None else None)
+                for k, d in self.declarations.items() if not d.local}
 
     def value(self, ref: Any) -> Any:
         """A value with names resolved to their declared (or predefined) data."""
@@ -204,12 +218,6 @@ def _quaternions(type_: str, v: list) -> list[list[float]]:
 
 
 # ----------------------------------------------------------------- parsing
-@functools.lru_cache(maxsize=1)
-def _parser() -> Lark:
-    grammar = (Path(__file__).with_name("rapid.lark")).read_text(encoding="utf-8")
-    return Lark(grammar, parser="lalr", propagate_positions=True, maybe_placeholders=False)
-
-
 @v_args(inline=True)
 class _Build(Transformer):
     def NUMBER(self, tok: Token) -> float:  # noqa: N802 - lark's terminal callbacks are named after them
@@ -234,6 +242,13 @@ class _Build(Transformer):
         return list(items)
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> Lark:
+    grammar = (Path(__file__).with_name("rapid.lark")).read_text(encoding="utf-8")
+    # the values are built while parsing (an LALR parser applies the transformer inline: no tree in between)
+    return Lark(grammar, parser="lalr", propagate_positions=True, maybe_placeholders=False, transformer=_Build())
+
+
 def _name(v: Any, what: str, line: int) -> str:
     if not isinstance(v, Ref):
         raise RapidError(f"line {line}: {what} must be a name")
@@ -246,10 +261,12 @@ def parse_module(text: str) -> RapidProgram:
         tree = _parser().parse(text)
     except UnexpectedInput as e:
         raise RapidError(_syntax_message(text, e)) from None
-    tree = _Build().transform(tree)
     module = tree.children[0]
     head = module.children[0]
-    program = RapidProgram(_name(head, "the module's name", head.line if isinstance(head, Ref) else 1))
+    attrs = next((tuple(_name(a, "a module attribute", item.meta.line).upper() for a in item.children)
+                  for item in module.children[1:] if getattr(item, "data", None) == "attributes"), ())
+    program = RapidProgram(_name(head, "the module's name", head.line if isinstance(head, Ref) else 1),
+                           attributes=attrs)
     for item in module.children[1:]:
         if getattr(item, "data", None) == "attributes":
             continue
@@ -318,9 +335,19 @@ def _syntax_message(text: str, e: UnexpectedInput) -> str:
 
 
 # ----------------------------------------------------------------- checking
-def check_module(text: str) -> RapidProgram:
-    """The parsed module, every name resolved and every value of its type's shape; RapidError otherwise."""
+def check_module(text: str, loaded: Sequence[RapidProgram] = ()) -> RapidProgram:
+    """The parsed module, every name resolved and every value of its type's shape; RapidError otherwise.
+
+    `loaded`: the other modules in the controller's task (the cell's system module of tooldata):
+    their global (not LOCAL) data can be used here, as the controller links them.
+    """
     program = parse_module(text)
+    if loaded:
+        shared: dict[str, Declaration] = {}
+        for other in loaded:
+            if other.name.lower() != program.name.lower():
+                shared.update(other.global_data())
+        program = dataclasses.replace(program, globals=shared)
     for d in program.declarations.values():
         if d.type not in _SHAPES:
             raise RapidError(f"line {d.line}: {d.name}: the data type {d.type} is not one the virtual controller "

@@ -166,6 +166,31 @@ class Robot:
         sols = self.ik(T_base_flange, q_seed)
         return sols[0] if sols else None
 
+    def ik_track(self, T_base_flange: np.ndarray, q_seed: Sequence[float]) -> tuple[np.ndarray, int]:
+        """Joints along a sampled path of flange poses (n, 4, 4): each the solution nearest the one before
+        (the first: nearest `q_seed`), as a controller following the path keeps its branch.
+
+        Returns (k, 6) joints and k, the number of poses reached before one is out of reach or limits
+        (k = n: all). The same joints as `ik_nearest` pose by pose, one analytic solve for the whole path.
+        """
+        T = np.asarray(T_base_flange, dtype=float).reshape(-1, 4, 4)
+        sols = opw.inverse(self.spec.opw, T)  # (n, 8, 6)
+        out = np.empty((len(T), 6))
+        prev = np.asarray(q_seed, dtype=float).reshape(6)
+        for k in range(len(T)):
+            d = sols[k] - prev
+            d = np.pi - np.mod(np.pi - d, _TWO_PI)  # each joint's turn the short way round
+            cost = np.linalg.norm(d, axis=1)
+            cost[np.isnan(cost)] = np.inf
+            c = int(np.argmin(cost))
+            q = prev + d[c] if np.isfinite(cost[c]) else None
+            if q is None or abs(q[4]) < _SINGULAR_Q5 or not self.within_limits(q):
+                q = self.ik_nearest(T[k], prev)  # the limits, or a singular wrist: the full search
+                if q is None:
+                    return out[:k], k
+            out[k] = prev = q
+        return out, len(T)
+
     # ------------------------------------------------------------- timing
     def _check_fraction(self, speed_fraction: float) -> float:
         f = float(speed_fraction)

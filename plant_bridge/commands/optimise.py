@@ -4,9 +4,11 @@
                             [--method paper|fixed-tcp|dls] [--shoe-id ID] [--verify] [--config DIR] [--json]
 
 `P` is a plan of the cell's library or a `.plan` file. Writes `DIR/report.json` (the
-contract's report) and one RAPID module `DIR/<module>.mod` a feasible path, named as the
-plan compiler names the robot's `run` commands for the shoe `--shoe-id` (default
-`<model>-<size>-<R|L>`). `--verify` replays the paths in PyBullet (paper step e).
+contract's report) and one RAPID module `DIR/<module>.mod` a feasible path, named
+`<shoe>_<step>_<path>_<digest>` for the shoe `--shoe-id` (default `<model>-<size>-<R|L>`),
+the digest holding the module's text (two modules of different content never share a
+name), and the system module `DIR/cell_tools.sys` with the tools' PERS
+tooldata the path modules use (load it into the task first). `--verify` replays the paths in PyBullet (paper step e).
 
 Exit codes: 0 every path feasible (and verified); 3 the report is written but some path
 is infeasible or failed the replay (stderr says how many; the report says why); 2 bad
@@ -29,6 +31,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from plant_bridge.commands._common import add_config_arg, emit, fail
 from twin.cell import Cell, load_cell
+from twin.cell_tools import TOOLS_MODULE, tools_module
 from twin.errors import TwinError
 from twin.optimiser import METHODS, ShoeProgram, StepSpec, optimise_paths, shoe_key
 from twin.optimiser.tasks import default_tilt_deg
@@ -222,6 +225,7 @@ def _run(args: argparse.Namespace) -> int:
         (args.out / "report.json").write_text(json.dumps(program.report, indent=1) + "\n", encoding="utf-8")
         for name, text in program.modules.items():
             (args.out / f"{name}.mod").write_text(text, encoding="utf-8")
+        (args.out / f"{TOOLS_MODULE}.sys").write_text(tools_module(cell), encoding="utf-8")
     except OSError as e:
         return fail(f"--out {args.out}: {e.strerror or e}", 2)
     emit(_summary(program, args.out, problems, plan_hash), args.json, _text(program, args.out, problems))

@@ -223,10 +223,16 @@ class CellDurations:
     def contact_step_s(self, step: Mapping[str, Any], model: str, size_eu: float) -> float:
         """One contact step (cream, brush, spray, polish) at its tool, from the robot's arrival in
         front of it [s]: the machine's set points (cream dose, wax feed), then every path at the
-        cell's path speed with the moves between paths. Roller speed changes are `setup_s`."""
+        cell's path speed with the moves between paths. Roller speed changes are `setup_s`.
+
+        A step whose paths were optimised carries `path_s` {path: seconds}: the time its module runs
+        on the controller (the plan's timing, `twin.optimiser.ShoeProgram.durations_s`), which is
+        taken instead of the template's length at the cell's path speed."""
         paths = self.step_paths(step, model)
-        length = sum(self.path_length_m(model, p, size_eu) for p in paths)
-        t = length / self.cell.motion.path_speed + self.path_move_s * max(len(paths) - 1, 0)
+        known = step.get("path_s") if isinstance(step.get("path_s"), Mapping) else {}
+        t = sum(float(known[p]) if p in known else self.path_length_m(model, p, size_eu) / self.cell.motion.path_speed
+                for p in paths)
+        t += self.path_move_s * max(len(paths) - 1, 0)
         kind = str(step.get("step", ""))
         if kind == "cream":
             ml = float(step.get("amount_ml") or 0.0)

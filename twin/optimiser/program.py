@@ -5,14 +5,20 @@ and what `finishing-cell optimise` runs. It takes plain step descriptions (`Step
 the tool, the force, the projected paths, the speed), so the model layer needs no plan
 objects; the command line and the service resolve plans into steps.
 
-RAPID: one module a feasible path, named by `module_name(shoe_key, step_index, path)`
-(the same names the plan compiler gives the robot's `run` commands when `shoe_key` is
-the shoe's id). The module holds the stationary tool (tooldata, robhold FALSE: the
-tool's nominal contact frame in the base), the robot-held shoe as the work object
-(wobjdata, robhold TRUE: the shoe in the flange frame), and one robtarget a point: the
-nominal TCP in the shoe's frame at the optimised shoe pose (paper eq. 10's virtual
-points, `twin.optimiser.variable_tcp`), with the confdata of the optimised joints.
-`twin.rapid.read_module(text, robot)` resolves them back to those joints.
+RAPID: one module a feasible path, named by `module_name(shoe_key, step_index, path,
+content)`: the shoe, the step, the path and a digest that holds the module's text, so that
+no two modules of different content share a name (the service gives each shoe's modules the
+plan compiler's names for its `run` commands, `ShoeProgram.module_for` finds them).
+
+The module names the stationary tool (tooldata, robhold FALSE: the tool's nominal contact
+frame in the base), which it does not declare: it is the task's PERS
+in the cell's system module (`twin.cell_tools.tools_module`), so that a measured brush radius
+moves every path on it. It declares the robot-held shoe as the work object (wobjdata,
+robhold TRUE: the shoe in the flange frame), and one robtarget a point: the nominal TCP in
+the shoe's frame at the optimised shoe pose (paper eq. 10's virtual points,
+`twin.optimiser.variable_tcp`), with the confdata of the optimised joints.
+`twin.virtual_controller.execute(text, robot, q, loaded=[system module])` runs it back
+through those joints.
 """
 
 from __future__ import annotations
@@ -31,7 +37,9 @@ import numpy as np
 import trimesh
 
 from twin.cell import Cell
-from twin.loads import gripper_load, shoe_load
+from twin.cell_tools import tool_name, tools_module
+from twin.geometry import invert
+from twin.loads import shoe_load
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.errors import StepError, UnknownMethod
 from twin.optimiser.optimise import PathOptimiser, PathSolution, path_times
@@ -41,10 +49,12 @@ from twin.optimiser.redundancy import Gains
 from twin.optimiser.report import shoe_report
 from twin.optimiser.tasks import CONTACT, METHODS, StepSpec, path_task, pressing_depth_m, tool_contact
 from twin.optimiser.variable_tcp import virtual_targets
-from twin.rapid import Load, confdata, rapid_identifier, robtarget_module, segment_speeds
+from twin.rapid import Approach, Load, confdata, rename_module, robtarget_module, segment_speeds
+from twin.rapid_syntax import check_module
 from twin.robot import Robot
 from twin.shoes import shoe_mesh, validate_side, validate_size
 from twin.taught import HOME_SEED
+from twin.virtual_controller import run_program
 
 __all__ = [
     "RAPID_NAME_MAX",
@@ -68,26 +78,29 @@ def shoe_key(model: str, size_eu: float, side: str) -> str:
     return f"{model}-{float(size_eu):g}-{'L' if side == 'left' else 'R'}"
 
 
-def module_name(shoe_key: str, step_index: int, path: str) -> str:
+def module_name(shoe_key: str, step_index: int, path: str, content: str | None = None) -> str:
     """The RAPID module name of one path of one step of one shoe (at most 32 characters).
 
     `<shoe_key>_<step_index>_<path>` with every other character made `_`, a leading `M` if
     it does not start with a letter, cut to leave room for `_` and 6 hex digits of the
     sha256 of the unsanitised triple. The plan compiler (`plant_bridge.plans`) names the
     robot's `run` commands the same way, so with the shoe's id as `shoe_key` the names agree.
+    `content` (the module's text): the digest holds it too, so that two modules of different
+    content never share a name (what `optimise_paths` names its modules by).
     """
     raw = f"{shoe_key}_{step_index}_{path}"
     base = re.sub(r"[^A-Za-z0-9_]", "_", raw)
     if not base[:1].isascii() or not base[:1].isalpha():
         base = "M" + base
-    digest = hashlib.sha256(f"{shoe_key}\0{step_index}\0{path}".encode()).hexdigest()[:6]
+    salt = "" if content is None else "\0" + content
+    digest = hashlib.sha256(f"{shoe_key}\0{step_index}\0{path}{salt}".encode()).hexdigest()[:6]
     return f"{base[: RAPID_NAME_MAX - 7]}_{digest}"
 
 
 # The sources a program depends on (paths relative to `twin/`): a change to any of them is a new code version.
 _CODE_SOURCES = ("optimiser/**/*.py", "loads.py", "templates*.py", "templates/**/*.py", "shoes*.py", "shoes/**/*.py",
                  "robot*.py", "robot/**/*.py", "urdf*.py", "opw.py", "geometry.py", "rapid*.py", "taught.py",
-                 "paths.py", "trajectory.py", "cell.py")
+                 "paths.py", "trajectory.py", "cell.py", "cell_tools.py", "virtual_controller.py")
 
 
 @functools.lru_cache(maxsize=1)
@@ -189,6 +202,18 @@ class ShoeProgram:
     paths: Mapping[tuple[int, str], PathResult]
     modules: Mapping[str, str]
     report: dict[str, Any] = field(repr=False)
+    # each module's time on the controller from its path's first point to its last [s] (the plan's timing, which
+    # the virtual controller's execution of the module keeps: `twin.virtual_controller`)
+    durations_s: Mapping[str, float] = field(default_factory=dict)
+    # (step index, path) -> the name of its module (names hold a digest of their content: `module_name`)
+    names: Mapping[tuple[int, str], str] = field(default_factory=dict)
+
+    def module_for(self, step_index: int, path: str) -> str | None:
+        """The name of the module of one path of one step (None: the path has none)."""
+        name = self.names.get((step_index, path))
+        if name is None and (step_index, path) in self.paths:
+            name = self.paths[(step_index, path)].module
+        return name
 
     @property
     def feasible(self) -> bool:
@@ -200,22 +225,71 @@ class ShoeProgram:
                      for r in self.paths.values() if not r.feasible)
 
 
+def _approach(cell: Cell, robot: Robot, sol: PathSolution, targets: np.ndarray) -> Approach | None:
+    """The way onto the path and off it: the first and last targets backed off `[motion] standoff` along the tool's
+    axis (the shoe moved straight out of the tool), with the confdata of the joints nearest the path's ends; None
+    if the robot cannot reach a stand-off pose."""
+    back = np.eye(4)
+    back[2, 3] = -cell.motion.standoff  # in the tool's frame: the TCP further into the shoe's side is the shoe out
+    T_tool, T_fs = sol.task.tool.T_base_contact, cell.T_flange_shoe()
+    ends = []
+    for X, q_near in ((targets[0] @ back, sol.q[0]), (targets[-1] @ back, sol.q[-1])):
+        q = robot.ik_nearest(T_tool @ invert(X) @ invert(T_fs), q_near)
+        if q is None:
+            return None
+        ends.append((X, confdata(robot, q)))
+    return Approach(ends[0], ends[1], cell.motion.approach_speed * 1000.0)
+
+
 def _module_text(
     cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
-    carried: Load | None = None, times_s: np.ndarray | None = None, tool_load: Load | None = None,
-) -> str:
+    carried: Load | None = None, times_s: np.ndarray | None = None,
+) -> str | None:
+    """The path's module; None if its approach cannot be reached."""
     tool = sol.task.tool
     T_fs = cell.T_flange_shoe()
     targets = virtual_targets(sol.T_base_shoe, tool.T_base_contact)
     confs = [confdata(robot, q) for q in sol.q]
+    approach = _approach(cell, robot, sol, np.asarray(targets))
+    if approach is None:
+        return None
     comment = (f"{step.step} {sol.task.name} with {tool.name}: shoe {key}, method {sol.method}, "
                f"{len(sol.q)} points, pressing depth {tool.depth_m * 1000:.1f} mm\n"
                "robtargets: the nominal TCP in the shoe's frame (virtual points, paper eq. 10)\n"
+               f"pIn, pOut: {cell.motion.standoff * 1000:.0f} mm out along the tool's axis, on and off at "
+               f"{approach.speed_mm_s:.0f} mm/s\n"
                f"each MoveL's \\V moves the contact on the shoe at {speed_mm_s:.0f} mm/s (slower where a joint "
                "or the reorientation must)")
-    return robtarget_module(name, list(targets), confs, rapid_identifier(f"t_{tool.name}"), tool.T_base_contact,
-                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, tool_load, carried,
-                            None if times_s is None else segment_speeds(targets, times_s))
+    # the tool's tooldata is the task's PERS (the cell's system module, `twin.cell_tools`): not declared here
+    return robtarget_module(name, list(targets), confs, tool_name(tool.name), None,
+                            "w_shoe", T_fs, speed_mm_s, step.zone_mm, comment, None, carried,
+                            None if times_s is None else segment_speeds(targets, times_s), approach)
+
+
+def _controller_timed(
+    cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
+    carried: Load | None, times: np.ndarray, text: str, system: list[Any],
+) -> tuple[np.ndarray, str, float]:
+    """The path's times as the controller keeps them, its module, and the module's time [s] from the stand-off before
+    the path to the one after it (approach, path, retract).
+
+    `path_times` bounds each joint's speed by its change from point to point; between two points
+    the controller's linear move can turn a joint faster than that average, and slows the segment
+    (`twin.virtual_controller`). The module is run once on the virtual controller: where it slows a
+    segment, that segment gets the controller's time and the module is written again with the
+    speeds of those times, so the plan, the module and the controller keep one timing (the contact
+    then moves at the plan's speed wherever the plan says so)."""
+    motion = run_program(check_module(text, system), robot, sol.q[0])
+    arrived = motion.move_times()
+    whole = float(arrived[-1] - arrived[0])
+    if not motion.slowed:
+        return times, text, whole
+    on_path = arrived[motion.path_moves()]
+    dt = np.maximum(np.diff(times), np.diff(on_path))
+    timed = np.concatenate([[times[0]], times[0] + np.cumsum(dt)])
+    again = _module_text(cell, robot, name, sol, step, speed_mm_s, key, carried, timed)
+    assert again is not None  # the same approach as the first time
+    return timed, again, whole + float(timed[-1] - times[-1])
 
 
 def optimise_paths(
@@ -255,9 +329,11 @@ def optimise_paths(
                               ShoeSurface(surface.vertices, surface.faces))
     seed = np.asarray(q_seed if q_seed is not None else HOME_SEED, dtype=float)
     carried = shoe_load(cell, surface) if surface.is_volume else None  # a scan with holes: no GripLoad
-    held_by = gripper_load(cell)  # every stationary tool's tload
     results: dict[tuple[int, str], PathResult] = {}
     modules: dict[str, str] = {}
+    durations: dict[str, float] = {}
+    names: dict[tuple[int, str], str] = {}
+    system = functools.cache(lambda: [check_module(tools_module(cell))])  # the task's tools, parsed once
     for step in steps:
         if step.tool not in cell.tools:
             raise StepError(step.index, "tool", step.tool, ", ".join(sorted(cell.tools)))
@@ -271,8 +347,19 @@ def optimise_paths(
             task = path_task(cell, path, contact, method, step.orientation_tolerance_deg)
             sol = optimiser.optimise(task, method, seed)
             ev = sol.evaluation
-            name = module_name(key, step.index, path.name) if sol.feasible else None
+            name = module_name(key, step.index, path.name) if sol.feasible else None  # named by content below
             times = path_times(robot, sol.q, task.points, speed / 1000.0) if sol.feasible else np.zeros(len(task))
+            text, module_s, reason = None, 0.0, sol.reason
+            if name is not None:
+                text = _module_text(cell, robot, name, sol, step, speed, key, carried, times)
+                if text is None:  # the stand-off out of reach: the path cannot be entered
+                    name, reason = None, (f"the approach {cell.motion.standoff * 1000:.0f} mm out along "
+                                          f"{step.tool}'s axis is out of the robot's reach")
+                else:
+                    times, text, module_s = _controller_timed(cell, robot, name, sol, step, speed, key, carried,
+                                                              times, text, system())
+                    name = module_name(key, step.index, path.name, content=text)
+                    text = rename_module(text, name)
             results[(step.index, path.name)] = PathResult(
                 step_index=step.index,
                 step=step.step,
@@ -281,8 +368,8 @@ def optimise_paths(
                 module=name,
                 q=sol.q,
                 times=times,
-                feasible=sol.feasible,
-                reason=sol.reason,
+                feasible=name is not None,
+                reason=reason,
                 joint_travel=ev.joint_travel if ev else float("nan"),
                 min_clearance=ev.min_clearance if ev else float("nan"),
                 min_manipulability=ev.min_manipulability if ev else float("nan"),
@@ -299,9 +386,11 @@ def optimise_paths(
                 depth_m=depth,
                 contact_depths_m=ev.contact_depths if ev else None,
             )
-            if name is not None:
-                modules[name] = _module_text(cell, robot, name, sol, step, speed, key, carried, times, held_by)
+            if name is not None and text is not None:
+                modules[name] = text
+                durations[name] = module_s
+                names[(step.index, path.name)] = name
             if progress is not None:
                 progress(f"{step.step} {path.name} on {step.tool}", sol.feasible)
     report = shoe_report(robot.name, cell.gripper.shoe_in_flange, list(results.values()))
-    return ShoeProgram(model, size, side, method, key, results, modules, report)
+    return ShoeProgram(model, size, side, method, key, results, modules, report, durations, names)

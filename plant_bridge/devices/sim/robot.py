@@ -8,9 +8,18 @@ through its line protocol (`sim.line_server`); RAPID modules arrive by FTP in `m
 Macro commands (args):
 - `take` {"source": "transfer"|"storage", "storage": n, "shoe_id"}: approach, descend, grip, lift;
 - `put` {"target": "transfer"|"storage", "storage": n, "shoe_id"}: the reverse;
-- `load` {"module": name}: load `<modules_dir>/<name>.mod` (parsed with `read_module`);
+- `load` {"module": name}: load `<modules_dir>/<name>.mod` as a controller does: checked
+  (`twin.rapid_syntax.check_module`: syntax, declarations, data; an error names its line) and
+  linked with the system modules loaded (a module `MODULE name(SYSMODULE)`, such as the cell's
+  `cell_tools` of brush tooldata, stays loaded and its global data serve every other module;
+  the system modules in `modules_dir` are loaded again when the controller starts);
+- `tooldata` {"name", "value"}: write a system module's `PERS tooldata` (a RAPID tooldata
+  `[FALSE,[[x,y,z],[q1..q4]],[load]]`), as `SetDataVal` or Robot Web Services do; the module
+  file keeps the value, and every path module on that tool follows it at its next run;
 - `run` {"module": name, "tool", "path", "depth_mm", "shoe"}: (re)load the module if its file
-  changed, move to the path's start, follow it. On a roller or the sponge the shoe presses as
+  changed, and run its procedure on the virtual controller (`twin.virtual_controller`: the
+  MoveJ onto the path, each MoveL linear in the shoe's frame at its own speed, the joint
+  limits), playing the sampled joints on the simulation clock. On a roller or the sponge the shoe presses as
   deep as the geometry says: at every point the robot reaches, how deep the shoe's mesh lies in
   the tool's real surface (the felt at its true, worn radius; the sponge's face disc;
   `twin.contact_depth`) is the floor's contact depth, from which the PLC's physics makes the
@@ -40,11 +49,11 @@ from twin.cell import Cell
 from twin.contact_depth import ContactGauge
 from twin.errors import TwinError
 from twin.geometry import quat_to_matrix
-from twin.rapid import RapidError, read_module
+from twin.rapid_syntax import RapidError, RapidProgram, check_module
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
-from twin.trajectory import path_times
+from twin.virtual_controller import Motion, run_program
 
 __all__ = ["SimRobot"]
 
@@ -66,7 +75,13 @@ class SimRobot(SimDevice):
         self.robot = robot
         self.taught = taught
         self.q = taught.q_home.copy() if floor.joints is None else np.asarray(floor.joints, dtype=float)
-        self.modules: dict[str, tuple[Any, tuple[int, int]]] = {}  # name -> (module, (mtime_ns, size))
+        # name -> (checked program, (mtime_ns, size), the system modules' version it was linked with)
+        self.modules: dict[str, tuple[RapidProgram, tuple[int, int], int]] = {}
+        self.system: dict[str, RapidProgram] = {}  # the loaded system modules, by name
+        self._system_version = 0  # counts the changes to them: a path module is linked again after one
+        self.last_motion: Motion | None = None  # what the virtual controller made of the last run
+        self.presses: list[tuple[int, int, float]] = []  # the last run's pressing: (first, last sample, depth mm)
+        self._load_system_modules()
         self.io_rate_hz = float(cell.sim.get("io_rate_hz", 20.0))
         self.max_wall_rate_hz = 60.0
         self.fraction = cell.motion.transfer_speed_fraction
@@ -83,10 +98,13 @@ class SimRobot(SimDevice):
                 self.publish("joints", self.q.tolist())
 
     # ------------------------------------------------------------------ motion
-    async def _follow(self, times: np.ndarray, Q: np.ndarray, reached: Callable[[int], None] | None = None) -> None:
+    async def _follow(self, times: np.ndarray, Q: np.ndarray,
+                      reached: Callable[[int, int], None] | None = None) -> None:
         """Play a sampled joint trajectory on the simulation clock, publishing the joints.
 
-        `reached(i)` hears the index of the last sample passed (a path's progress, kept retentive)."""
+        `reached(i, j)` hears the index of the last sample passed (a path's progress, kept retentive) and of
+        the last one the robot will pass before it next looks (at a large time scale a step of the loop may
+        cover a whole path: what happens meanwhile is the samples i to j)."""
         if len(times) == 0:
             return
         t_start = self.clock.elapsed()
@@ -104,7 +122,8 @@ class SimRobot(SimDevice):
                 i = int(np.searchsorted(times, t, side="right")) - 1
                 if i != last:
                     last = i
-                    reached(i)
+                    ahead = t + period_wall * self.clock.time_scale
+                    reached(i, min(int(np.searchsorted(times, ahead, side="right")), len(times) - 1))
             await asyncio.sleep(min(period_wall, self.clock.wall(T - t)))
         self.q = Q[-1].copy()
         self.floor.joints = self.q.tolist()
@@ -126,12 +145,14 @@ class SimRobot(SimDevice):
                 return self._load(command, args.get("module"))
             if command == "run":
                 return await self._run_module(args)
+            if command == "tooldata":
+                return self._tooldata(args)
             if command == "probe":
                 return await self._probe(args)
             if command == "home":
                 await self._move_to(self.taught.q_home)
                 return {"joints": self.q.tolist()}
-            raise self.refuse(command, "unknown command; known: take, put, load, run, probe, home")
+            raise self.refuse(command, "unknown command; known: take, put, load, run, tooldata, probe, home")
         finally:
             self.publish("busy", False)
 
@@ -210,10 +231,29 @@ class SimRobot(SimDevice):
             return shoe in self.floor.finished
         return self.floor.storages.get(int(place.split(":")[1])) == shoe
 
-    def _load(self, command: str, name: Any) -> dict[str, Any]:
+    def _module_file(self, command: str, name: Any) -> Path:
         if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
             raise self.refuse(command, f"module must be a module name, got {name!r}")
-        path = self.modules_dir / f"{name}.mod"
+        return self.modules_dir / f"{name}.mod"
+
+    def _load_system_modules(self) -> None:
+        """At start, the system modules the controller had (their files), as a warm start keeps them."""
+        for path in sorted(self.modules_dir.glob("*.mod")) if self.modules_dir.is_dir() else ():
+            try:
+                with path.open(encoding="utf-8") as f:
+                    head = f.readline()
+                if "SYSMODULE" in head.upper():
+                    program = check_module(path.read_text(encoding="utf-8"))
+                    self.system[program.name.lower()] = program
+            except (OSError, UnicodeDecodeError, RapidError):
+                continue  # a broken file stays unloaded; loading it by name says why
+        self._system_version += 1
+
+    def _loaded(self) -> list[RapidProgram]:
+        return list(self.system.values())
+
+    def _load(self, command: str, name: Any) -> dict[str, Any]:
+        path = self._module_file(command, name)
         try:
             st = path.stat()
             text = path.read_text(encoding="utf-8")
@@ -221,32 +261,67 @@ class SimRobot(SimDevice):
             raise self.refuse(command, f"module {name!r} is not on the controller (upload {name}.mod first)") from None
         stamp = (st.st_mtime_ns, st.st_size)
         known = self.modules.get(name)
-        if known is not None and known[1] == stamp:
-            module = known[0]
+        if known is not None and known[1] == stamp and known[2] == self._system_version:
+            program = known[0]
         else:
             try:
-                module = read_module(text, self.robot, self.q)
+                program = check_module(text, self._loaded())
+                if "SYSMODULE" not in program.attributes:
+                    run_program(program, self.robot, self.q)  # every target reachable, in its configuration
             except RapidError as e:
                 raise self.refuse(command, f"module {name}: {e}") from None
-            if module.name != name:
-                raise self.refuse(command, f"{name}.mod defines MODULE {module.name}, not {name}")
-            self.modules[name] = (module, stamp)
+            if program.name != name:
+                raise self.refuse(command, f"{name}.mod defines MODULE {program.name}, not {name}")
+            if "SYSMODULE" in program.attributes:
+                self.system[program.name.lower()] = program
+                self._system_version += 1
+            self.modules[name] = (program, stamp, self._system_version)
             self.publish("modules", sorted(self.modules))
-        return {"module": name, "points": len(module.q), "bytes": st.st_size}
+        moves = sum(1 for proc in program.procedures.values() for c in proc.calls if c.name.lower().startswith("move"))
+        return {"module": name, "points": moves, "bytes": st.st_size}
+
+    def _tooldata(self, args: dict[str, Any]) -> dict[str, Any]:
+        """Write a system module's PERS tooldata (and its file, so that the value outlives a restart)."""
+        name, value = args.get("name"), args.get("value")
+        if not isinstance(name, str) or not isinstance(value, str):
+            raise self.refuse("tooldata", f"needs 'name' and 'value' (RAPID text), got {args!r}")
+        owner = next((m for m in self.system.values()
+                      if (d := m.declarations.get(name.lower())) is not None and d.type == "tooldata"
+                      and d.storage == "PERS" and not d.local), None)
+        if owner is None:
+            raise self.refuse("tooldata", f"{name} is not a PERS tooldata of a loaded system module "
+                                          f"({', '.join(sorted(self.system)) or 'none is loaded'})")
+        try:
+            check_module(f"MODULE check\n  VAR tooldata v := {value};\nENDMODULE\n")
+        except RapidError as e:
+            raise self.refuse("tooldata", f"{name}: the value is not a tooldata: {e}") from None
+        path = self.modules_dir / f"{owner.name}.mod"
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+            decl = owner.declarations[name.lower()]
+            indent = lines[decl.line - 1][: len(lines[decl.line - 1]) - len(lines[decl.line - 1].lstrip())]
+            lines[decl.line - 1] = f"{indent}PERS tooldata {decl.name} := {value};"
+            text = "\n".join(lines) + "\n"
+            program = check_module(text)
+            path.write_text(text, encoding="utf-8")
+            st = path.stat()
+        except (OSError, IndexError, RapidError) as e:
+            raise self.refuse("tooldata", f"{name}: {owner.name}.mod cannot take the value: {e}") from None
+        self.system[program.name.lower()] = program
+        self._system_version += 1
+        self.modules[owner.name] = (program, (st.st_mtime_ns, st.st_size), self._system_version)
+        self.record("tooldata", None, name)
+        return {"name": decl.name, "module": owner.name, "value": value}
 
     async def _run_module(self, args: dict[str, Any]) -> dict[str, Any]:
         name = args.get("module")
         self._load("run", name)
         if self.floor.gripper is None:
             raise self.refuse("run", "the gripper holds no shoe")
-        module, _ = self.modules[str(name)]
+        program = self.modules[str(name)][0]
         tool = str(args.get("tool"))
         depth = float(args.get("depth_mm", 0.0) or 0.0)
-        q_path = module.q
-        plan_r, now_r = args.get("plan_radius_mm"), args.get("radius_mm")
-        if plan_r is not None and now_r is not None and abs(float(plan_r) - float(now_r)) > 1e-6:
-            # the brush TCP moved since the module was made (wear): follow it, as a tooldata update does
-            q_path = self._shift_along_contact(q_path, tool, (float(plan_r) - float(now_r)) / 1000.0)
+        now_r = args.get("radius_mm")
         kind = self.cell.tool(tool).kind
         gauge = self._gauge(args.get("shoe")) if kind in ("roller", "sponge") else None
         if gauge is None and kind == "roller":
@@ -254,38 +329,52 @@ class SimRobot(SimDevice):
             believed = float(now_r if now_r is not None else self.cell.tool(tool).radius_mm)
             depth = max(0.0, depth + self.true_radius_mm(tool) - believed)
         # a pass the power cut short goes on from the last point the controller kept, not from the start
-        first = int((self.resume or {}).get("point", 0))
-        first = min(max(first, 0), len(q_path) - 1)
+        first = max(int((self.resume or {}).get("point", 0)), 0)
+        try:  # the virtual controller's motion, with the tooldata as the system module holds it now
+            motion = run_program(program, self.robot, self.q, start_move=first)
+        except RapidError as e:
+            raise self.refuse("run", f"module {name}: {e}") from None
+        self.last_motion, self.presses = motion, []
         if first:
             self.record("pass-resumed", self.floor.gripper, f"{name}@{first}")
-        rest = q_path[first:]
-        # how deep the shoe lies in the tool at every point it will reach (one call a path: the surface's
-        # samples are picked once per chunk of points), or the commanded depth throughout
+        # how deep the shoe lies in the tool at every sample of the motion from the stand-off on (one call a
+        # path), or the commanded depth throughout (on the path; none on the approach's and retract's ends)
+        onto = int(motion.ends[0])  # the joint move onto the path's first point (or its stand-off)
+        at = motion.q[onto:]
         measured = None if gauge is None else gauge.depths_mm(
-            tool, rest, self.true_radius_mm(tool) if kind == "roller" else None)
-        depths = np.full(len(rest), depth) if measured is None else np.nan_to_num(measured, nan=0.0)
-        await self._move_to(rest[0])
+            tool, at, self.true_radius_mm(tool) if kind == "roller" else None)
+        depths = np.full(len(at), depth) if measured is None else np.nan_to_num(measured, nan=0.0)
+        at_points = depths[motion.ends - onto]
+        path_moves = motion.path_moves()
+        on_path = np.zeros(len(at), dtype=bool)  # the samples from the arrival at the path's first point to its last
+        if len(path_moves):
+            on_path[int(motion.ends[path_moves[0]]) - onto: int(motion.ends[path_moves[-1]]) - onto + 1] = True
+        await self._follow(motion.times[: onto + 1], motion.q[: onto + 1])
         self.publish("tool", tool)
-        self._press(tool, float(depths[0]))
 
-        def reached(i: int) -> None:
-            self.note_progress({"point": first + i})
-            self._press(tool, float(depths[i]))
+        def reached(k: int, ahead: int) -> None:
+            self.note_progress({"point": first + int(motion.move[onto + k])})
+            # the floor holds one depth until the robot next looks (the physics integrates it meanwhile): the
+            # path's, where the samples until then reach the path, else the approach's or retract's mean
+            window = slice(k, ahead + 1)
+            pressed = depths[window][on_path[window]] if on_path[window].any() else depths[window]
+            self.presses.append((onto + k, onto + ahead, float(np.mean(pressed))))
+            self._press(tool, self.presses[-1][2])
 
         t0 = time.monotonic()
         try:
-            flanges = [self.robot.fk(q) for q in rest]
-            times = path_times(self.robot, rest, flanges, module.speed_mm_s / 1000.0)
-            await self._follow(times, rest, reached=reached)
+            times = motion.times[onto:] - motion.times[onto]
+            await self._follow(times, motion.q[onto:], reached=reached)
         finally:
             self.floor.contact = None
             self.floor.changed("contact")
             self.publish("tool", None)
-        self.record("pass", self.floor.gripper, str(name), float(len(q_path) - first))
-        return {"module": name, "points": len(q_path), "duration_s": float(times[-1]),
-                "depth_mm": round(float(np.mean(depths)), 3), "measured": measured is not None,
-                "depth_range_mm": [round(float(depths.min()), 3), round(float(depths.max()), 3)],
-                "wall_s": time.monotonic() - t0, "resumed_at": first}
+        self.record("pass", self.floor.gripper, str(name), float(len(motion.ends)))
+        on_path = at_points[motion.path_moves()] if len(motion.path_moves()) else at_points
+        return {"module": name, "points": first + len(motion.ends), "duration_s": float(times[-1]),
+                "depth_mm": round(float(np.mean(on_path)), 3), "measured": measured is not None,
+                "depth_range_mm": [round(float(on_path.min()), 3), round(float(on_path.max()), 3)],
+                "wall_s": time.monotonic() - t0, "resumed_at": first, "slowed_lines": list(motion.slowed)}
 
     def _press(self, tool: str, depth_mm: float) -> None:
         """The floor's contact: the shoe `depth_mm` deep in `tool` (the PLC's physics hears it)."""
@@ -314,20 +403,6 @@ class SimRobot(SimDevice):
         while len(self._gauges) > GAUGES_KEPT:
             del self._gauges[next(iter(self._gauges))]
         return gauge
-
-    def _shift_along_contact(self, Q: np.ndarray, tool: str, toward_m: float) -> np.ndarray:
-        """Each point moved `toward_m` along the tool's contact direction into the tool (shoe follows the TCP)."""
-        z = self.cell.T_base_contact(tool)[:3, 2]
-        out, prev = [], Q[0]
-        for q in Q:
-            T = self.robot.fk(q)
-            T[:3, 3] -= toward_m * z
-            qn = self.robot.ik_nearest(T, prev)
-            if qn is None:
-                raise self.refuse("run", f"the TCP update of {tool} by {toward_m * 1000:.2f} mm leaves the reach")
-            out.append(qn)
-            prev = qn
-        return np.asarray(out)
 
     async def _probe(self, args: dict[str, Any]) -> dict[str, Any]:
         """Sweep the gripper's photocell across a roller; report where the beam broke (paper section 9)."""
