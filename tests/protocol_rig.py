@@ -12,7 +12,7 @@ from typing import Any
 from plant_bridge.clock import SimClock
 from plant_bridge.devices.client import DeviceClient
 from plant_bridge.devices.live.bridge import PlantBridge
-from plant_bridge.devices.live.config import load_plant_config
+from plant_bridge.devices.live.config import PlantConfig, load_plant_config
 from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.servers import SimServers
 from plant_bridge.keys import Keys
@@ -24,7 +24,8 @@ from twin.cell import default_config_dir, load_cell
 class Rig:
     """`async with Rig(time_scale) as rig`: servers on loopback, the bridge, a client, and what Zenoh saw."""
 
-    def __init__(self, time_scale: float = 200.0) -> None:
+    def __init__(self, time_scale: float = 200.0, template: PlantConfig | None = None) -> None:
+        self.template = template
         self.cell = load_cell()
         self.clock = SimClock(time_scale)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -38,7 +39,8 @@ class Rig:
                      self.session.declare_subscriber(f"{PREFIX}/events", self._on_event)]
         self.bus = Bus(self.session, Keys.for_cell(self.cell.prefix, self.cell.cell_id), self.clock, "test")
         self.floor = Floor(storage_count=len(self.cell.storages))
-        self.servers = SimServers(self.cell, self.clock, load_plant_config(default_config_dir()), self.floor)
+        self.servers = SimServers(self.cell, self.clock, self.template or load_plant_config(default_config_dir()),
+                                  self.floor)
         await self.servers.start()
         self.bridge = PlantBridge(self.cell, self.clock, [self.endpoint], self.servers.plant_config())
         await self.bridge.start()

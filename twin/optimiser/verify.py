@@ -70,6 +70,9 @@ class Verification:
 
     problems: list[str] = field(default_factory=list)
     depths_mm: dict[tuple[int, str], np.ndarray | None] = field(default_factory=dict)
+    # the worst |depth - planned| [mm] over the controller's samples between the path's points (measured, not
+    # judged: the controller's interpolation between two points can press deeper than at either)
+    between_mm: dict[tuple[int, str], float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -102,6 +105,7 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
     paths = [(k, r) for k, r in program.paths.items() if r.feasible]  # type: ignore[attr-defined]
     modules = getattr(program, "modules", {})
     motions: dict[tuple[int, str], Motion] = {}
+    between: dict[tuple[int, str], float] = {}
     system = [check_module(tools_module(cell))]
     for key, r in paths:
         where = f"step {r.step_index + 1} {r.step} {r.path} on {r.tool}"
@@ -129,6 +133,9 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
         depths[key] = d
         if d is not None:
             problems.extend(_depth_problems(where, d, r.depth_m * 1000.0, r.tool))
+            a, b = int(motion.ends[on_path[0]]), int(motion.ends[on_path[-1]])
+            along = gauge.depths_mm(r.tool, motion.q[a: b + 1])
+            between[key] = float(np.nanmax(np.abs(along - r.depth_m * 1000.0))) if along is not None else 0.0
     with _Replay(cell, robot, mesh) as rp:
         world = rp.world
         for key, r in paths:
@@ -154,7 +161,7 @@ def verify_in_twin(cell: Cell, robot: Robot, program: object, mesh: trimesh.Trim
                     if pair not in seen:
                         seen.add(pair)
                         problems.append(f"{where}, {at}: {what}")
-    return Verification(problems, depths)
+    return Verification(problems, depths, between)
 
 
 class _Replay:
@@ -315,12 +322,16 @@ def twin_depths_into_report(report: dict[str, Any], verification: Verification |
     """Write the measured depths into report.json's points (`contact_depth_mm`, CONTRACT.md section 6).
 
     Each point of each path gets the depth the twin measured there [mm, 4 decimals], or null
-    (the spray gun, a path not replayed, no verification, a point without joints). Changes
-    `report` in place and returns it.
+    (the spray gun, a path not replayed, no verification, a point without joints), and each path
+    `between_points_depth_off_mm`: the worst |depth - planned| over the controller's motion from
+    its first point to its last (null where not measured). Changes `report` in place and returns it.
     """
     depths = verification.depths_mm if verification is not None else {}
+    between = verification.between_mm if verification is not None else {}
     for p in report.get("paths", []):
         d = depths.get((p.get("step_index"), p.get("path")))
+        off = between.get((p.get("step_index"), p.get("path")))
+        p["between_points_depth_off_mm"] = None if off is None else round(off, 3)
         for i, pt in enumerate(p.get("points", [])):
             x = None if d is None or i >= len(d) else float(d[i])
             pt["contact_depth_mm"] = round(x, 4) if x is not None and np.isfinite(x) else None

@@ -12,10 +12,11 @@ import logging
 import zenoh
 
 from plant_bridge.clock import SimClock
-from plant_bridge.devices.live.config import PlantConfig
+from plant_bridge.devices.live.config import PlantConfig, RobotRwsConfig
 from plant_bridge.devices.live.link import LinkedDevice
 from plant_bridge.devices.live.opcua_adapter import OpcUaPlcAdapter, OpcUaScadaAdapter
 from plant_bridge.devices.live.robot_line import RobotLineAdapter
+from plant_bridge.devices.live.robot_rws import RobotRwsAdapter
 from plant_bridge.keys import Keys
 from plant_bridge.session import Bus, open_session, zenoh_config
 from twin.cell import Cell
@@ -51,15 +52,22 @@ class PlantBridge:
         keys = Keys.for_cell(self.cell.prefix, self.cell.cell_id)
         self.bus = Bus(self.session, keys, self.clock, source="plant-bridge")
         cfg = self.config
+        robot: LinkedDevice
+        if isinstance(cfg.robot, RobotRwsConfig):
+            robot = RobotRwsAdapter(self.bus, cfg.robot, cfg.timing)
+        else:
+            robot = RobotLineAdapter(self.bus, cfg.robot, cfg.timing)
         self.devices = [
-            RobotLineAdapter(self.bus, cfg.robot, cfg.timing),
+            robot,
             OpcUaPlcAdapter(self.bus, cfg.plc, cfg.timing),
             OpcUaScadaAdapter(self.bus, cfg.scada, cfg.timing),
         ]
         for d in self.devices:
             await d.start()
-        log.info("plant bridge: robot %s (FTP %s:%d), plc %s, scada %s", cfg.robot.endpoint, cfg.robot.ftp_host,
-                 cfg.robot.ftp_port, cfg.plc.endpoint, cfg.scada.endpoint)
+        how = "RWS" if isinstance(cfg.robot, RobotRwsConfig) else \
+            f"line, FTP {cfg.robot.ftp_host}:{cfg.robot.ftp_port}"
+        log.info("plant bridge: robot %s (%s), plc %s, scada %s", cfg.robot.endpoint, how, cfg.plc.endpoint,
+                 cfg.scada.endpoint)
 
     async def stop(self) -> None:
         for d in self.devices:

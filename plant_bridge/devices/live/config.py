@@ -12,7 +12,7 @@ from urllib.parse import urlparse
 
 from twin.errors import ConfigError
 
-__all__ = ["OpcUaDeviceConfig", "RobotLineConfig", "BridgeTiming", "PlantConfig", "load_plant_config",
+__all__ = ["OpcUaDeviceConfig", "RobotLineConfig", "RobotRwsConfig", "BridgeTiming", "PlantConfig", "load_plant_config",
            "PLANT_FILE"]
 
 PLANT_FILE = "plant.toml"
@@ -64,10 +64,31 @@ class RobotLineConfig:
 
 
 @dataclass(frozen=True)
+class RobotRwsConfig:
+    """`[robot] protocol = "rws"`: ABB Robot Web Services (`rws_version` 1: RobotWare 6; 2: OmniCore)."""
+
+    url: str
+    user: str
+    password: str
+    rws_version: int = 1
+    task: str = "T_ROB1"
+    poll_s: float = 0.2
+    timeout_s: float = 10.0
+    name: str = "robot"
+
+    @property
+    def endpoint(self) -> str:
+        return self.url
+
+    def with_url(self, url: str) -> RobotRwsConfig:
+        return replace(self, url=url)
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     plc: OpcUaDeviceConfig
     scada: OpcUaDeviceConfig
-    robot: RobotLineConfig
+    robot: RobotLineConfig | RobotRwsConfig
     timing: BridgeTiming = BridgeTiming()
     path: Path | None = None
 
@@ -108,9 +129,22 @@ def _opcua(name: str, d: Mapping[str, Any], where: str) -> OpcUaDeviceConfig:
         publishing_interval_ms=_num(d, "publishing_interval_ms", where, 50.0))
 
 
-def _robot(d: Mapping[str, Any], where: str) -> RobotLineConfig:
-    if d.get("protocol", "line") != "line":
-        raise ConfigError(where, f"[robot] protocol must be \"line\", got {d.get('protocol')!r}")
+def _robot(d: Mapping[str, Any], where: str) -> RobotLineConfig | RobotRwsConfig:
+    protocol = d.get("protocol", "line")
+    if protocol == "rws":
+        url = urlparse(_str(d, "url", where))
+        if url.scheme not in ("http", "https") or not url.hostname:
+            raise ConfigError(where, f"[robot] url must be http[s]://HOST[:PORT], got {d.get('url')!r}")
+        version = d.get("rws_version", 1)
+        if version not in (1, 2):
+            raise ConfigError(where, f"[robot] rws_version must be 1 (RobotWare 6) or 2 (OmniCore), got {version!r}")
+        password = os.environ.get("FINISHING_CELL_ROBOT_PASSWORD", d.get("password", ""))
+        return RobotRwsConfig(url=f"{url.scheme}://{url.netloc}", user=_str(d, "user", where, "Default User"),
+                              password=str(password), rws_version=int(version), task=_str(d, "task", where, "T_ROB1"),
+                              poll_s=_num(d, "poll_s", where, 0.2))
+    if protocol != "line":
+        raise ConfigError(where, f"[robot] protocol must be \"line\" (line + FTP) or \"rws\" (Robot Web Services), "
+                                 f"got {protocol!r}")
     line = urlparse(_str(d, "endpoint", where))
     ftp = urlparse(_str(d, "ftp", where))
     if line.scheme != "tcp" or not line.hostname or not line.port:

@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 from plant_bridge.clock import SimClock
-from plant_bridge.devices.live.config import PLANT_FILE, PlantConfig, load_plant_config
+from plant_bridge.devices.live.config import PLANT_FILE, PlantConfig, RobotLineConfig, RobotRwsConfig, load_plant_config
 from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.journal import JOURNAL_FILE, CommandJournal
 from plant_bridge.devices.sim.process import PLANT_DESCRIPTION
@@ -53,9 +53,11 @@ def plant_toml(cfg: PlantConfig, template: str) -> str:
         key = s.split("=", 1)[0].strip() if "=" in s and not s.startswith("#") else ""
         if section in ("plc", "scada") and key == "endpoint":
             line = f'endpoint = "{getattr(cfg, section).endpoint}"'
-        elif section == "robot" and key == "endpoint":
+        elif section == "robot" and key == "url" and isinstance(cfg.robot, RobotRwsConfig):
+            line = f'url = "{cfg.robot.url}"'
+        elif section == "robot" and key == "endpoint" and isinstance(cfg.robot, RobotLineConfig):
             line = f'endpoint = "{cfg.robot.endpoint}"'
-        elif section == "robot" and key == "ftp":
+        elif section == "robot" and key == "ftp" and isinstance(cfg.robot, RobotLineConfig):
             line = f'ftp = "ftp://{cfg.robot.ftp_host}:{cfg.robot.ftp_port}{cfg.robot.ftp_dir}"'
         out.append(line)
     return "\n".join(out) + "\n"
@@ -73,8 +75,8 @@ def parse_ports(text: str | None) -> SimPorts:
     if not text:
         return SimPorts()
     values = [int(x) for x in text.split(",")]
-    if len(values) != 4:
-        raise ValueError(f"--ports wants PLC,SCADA,LINE,FTP, got {text!r}")
+    if len(values) not in (4, 5):
+        raise ValueError(f"--ports wants PLC,SCADA,LINE,FTP[,RWS], got {text!r}")
     return SimPorts(*values)
 
 
@@ -165,7 +167,7 @@ async def _serve_until_stopped(servers: SimServers, stopping: asyncio.Event, std
 def describe(path: Path, servers: SimServers, clock: SimClock, config_dir: Path) -> None:
     """`sim-plant.json`: how a restarted cell service finds this plant (written atomically)."""
     p = servers.ports
-    text = json.dumps({"pid": os.getpid(), "ports": [p.plc, p.scada, p.robot_line, p.robot_ftp],
+    text = json.dumps({"pid": os.getpid(), "ports": p.listed(),
                        "clock": list(clock.reference()), "config": str(config_dir)})
     tmp = path.with_suffix(".tmp")
     tmp.write_text(text, encoding="utf-8")

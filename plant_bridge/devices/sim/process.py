@@ -186,7 +186,7 @@ class SimPlantProcess:
         p = self.ports
         cmd = [sys.executable, "-m", "plant_bridge.devices.sim", "--write-config", str(out),
                "--config", str(self.cell.config_dir), "--time-scale", repr(self.clock.time_scale),
-               "--state", str(state), "--ports", f"{p.plc},{p.scada},{p.robot_line},{p.robot_ftp}",
+               "--state", str(state), "--ports", ",".join(str(x) for x in p.listed()),
                "--clock", ":".join(repr(x) for x in self.clock.reference()),
                "--orphan-grace", repr(ORPHAN_GRACE_S), "--nice", str(PLANT_NICE),
                "--log-level", logging.getLevelName(logging.getLogger().getEffectiveLevel())]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from plant_bridge.clock import SimClock
-from plant_bridge.devices.live.config import PlantConfig
+from plant_bridge.devices.live.config import PlantConfig, RobotRwsConfig
 from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.ftp_server import ModuleFtpServer
 from plant_bridge.devices.sim.journal import CommandJournal
@@ -26,6 +26,7 @@ from plant_bridge.devices.sim.line_server import RobotLineServer
 from plant_bridge.devices.sim.opcua_server import OpcUaDeviceServer
 from plant_bridge.devices.sim.plc import SimPlc
 from plant_bridge.devices.sim.robot import SimRobot
+from plant_bridge.devices.sim.rws_server import SimRwsServer
 from plant_bridge.devices.sim.scada import SimScada
 from twin.cell import Cell
 from twin.fmu import PlantCommandError, PlantPhysics
@@ -49,9 +50,14 @@ class SimPorts:
     scada: int = 0
     robot_line: int = 0
     robot_ftp: int = 0
+    robot_rws: int = 0  # the robot's Robot Web Services (served when plant.toml's [robot] protocol is "rws")
 
     def resolved(self) -> SimPorts:
-        return SimPorts(*(p or free_port() for p in (self.plc, self.scada, self.robot_line, self.robot_ftp)))
+        return SimPorts(*(p or free_port() for p in (self.plc, self.scada, self.robot_line, self.robot_ftp,
+                                                     self.robot_rws)))
+
+    def listed(self) -> list[int]:
+        return [self.plc, self.scada, self.robot_line, self.robot_ftp, self.robot_rws]
 
 
 class SimServers:
@@ -72,6 +78,7 @@ class SimServers:
         self.scada_server: OpcUaDeviceServer | None = None
         self.line: RobotLineServer | None = None
         self.ftp: ModuleFtpServer | None = None
+        self.rws: SimRwsServer | None = None
         self.robot: SimRobot | None = None
         self.plc: SimPlc | None = None
         self.scada: SimScada | None = None
@@ -80,11 +87,13 @@ class SimServers:
     def plant_config(self) -> PlantConfig:
         """`plant.toml`'s node-id maps with the endpoints of these servers."""
         t, p, h = self.template, self.ports, self.host
+        robot = (t.robot.with_url(f"http://{h}:{p.robot_rws}") if isinstance(t.robot, RobotRwsConfig)
+                 else t.robot.with_ports(p.robot_line, p.robot_ftp, host=h))
         return replace(
             t,
             plc=t.plc.with_endpoint(f"opc.tcp://{h}:{p.plc}/plc/"),
             scada=t.scada.with_endpoint(f"opc.tcp://{h}:{p.scada}/scada/"),
-            robot=t.robot.with_ports(p.robot_line, p.robot_ftp, host=h),
+            robot=robot,
         )
 
     async def start(self) -> None:
@@ -98,15 +107,21 @@ class SimServers:
         for dev in (self.robot, self.plc, self.scada):
             dev.journal = self.journal
         rc = self.template.robot
-        self.ftp = ModuleFtpServer(self.modules_dir, self.host, self.ports.robot_ftp, rc.ftp_user, rc.ftp_password)
-        self.ftp.start()
-        self.line = RobotLineServer(self.robot, self.host, self.ports.robot_line)
-        await self.line.start()
+        if isinstance(rc, RobotRwsConfig):  # the controller's Robot Web Services (its files, RAPID, I/O)
+            self.rws = SimRwsServer(self.robot, self.host, self.ports.robot_rws, rc.user, rc.password,
+                                    rc.rws_version)
+            await self.rws.start()
+        else:  # the controller's line and its FTP server
+            self.ftp = ModuleFtpServer(self.modules_dir, self.host, self.ports.robot_ftp, rc.ftp_user,
+                                       rc.ftp_password)
+            self.ftp.start()
+            self.line = RobotLineServer(self.robot, self.host, self.ports.robot_line)
+            await self.line.start()
         self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC")
         self.scada_server = OpcUaDeviceServer(self.scada, self.host, self.ports.scada, "IppScada")
         await asyncio.gather(self.plc_server.start(), self.scada_server.start())
-        log.info("simulated plant: plc %s, scada %s, robot line %s, FTP %s", self.plc_server.url,
-                 self.scada_server.url, self.line.url, self.ftp.url)
+        robot = self.rws.url if self.rws is not None else f"line {self.line.url}, FTP {self.ftp.url}"  # type: ignore
+        log.info("simulated plant: plc %s, scada %s, robot %s", self.plc_server.url, self.scada_server.url, robot)
 
     def _physics(self) -> PlantPhysics:
         """The plant's physics, from what the floor retained when there is such (a restarted plant).
@@ -140,7 +155,8 @@ class SimServers:
         for t in self._faults:
             t.cancel()
         # an OPC UA server takes about a second to stop: stop them side by side
-        await asyncio.gather(*(s.stop() for s in (self.plc_server, self.scada_server, self.line) if s is not None))
+        await asyncio.gather(*(s.stop() for s in (self.plc_server, self.scada_server, self.line, self.rws)
+                               if s is not None))
         if self.ftp is not None:
             self.ftp.stop()
         for dev in (self.robot, self.plc, self.scada):
