@@ -224,11 +224,12 @@ class Listener:
 
 
 ORDERS = [(f"RST-{i}", 38 + i) for i in range(8)]  # eight sizes: sixteen programs, none shared
-# Three hours of drying (36 s at time scale 300): the first pair is still drying when the last is planned.
+# Six hours of drying (72 s at time scale 300): the first pair is still drying when the last is planned (16
+# programs on one worker, each run on the virtual controller and replayed in the twin: some 40-50 s here).
 LONG_DRY_PLAN = """plan long-dry
   upper leather
   cream   sponge  amount=1.0ml  paths=toe
-  dry     3h
+  dry     6h
   brush   hard    speed=500rpm  wax=filling  force=20N  paths=toe
 end
 """

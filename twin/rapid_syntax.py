@@ -255,8 +255,12 @@ def _name(v: Any, what: str, line: int) -> str:
     return v.name
 
 
+@functools.lru_cache(maxsize=256)
 def parse_module(text: str) -> RapidProgram:
-    """The module's declarations and procedures (no names resolved yet); RapidError on a syntax error."""
+    """The module's declarations and procedures (no names resolved yet); RapidError on a syntax error.
+
+    Kept for the last 256 texts (the optimiser times a module on the controller, the twin replays it: one
+    parse); the program returned is shared, and nothing changes it (`check_module` links a copy)."""
     try:
         tree = _parser().parse(text)
     except UnexpectedInput as e:

@@ -49,11 +49,11 @@ from twin.cell import Cell
 from twin.contact_depth import ContactGauge
 from twin.errors import TwinError
 from twin.geometry import quat_to_matrix
-from twin.rapid_syntax import RapidError, RapidProgram, check_module
+from twin.rapid_syntax import RapidError, RapidProgram, check_module, instruction
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
-from twin.virtual_controller import Motion, run_program
+from twin.virtual_controller import Motion, main_procedure, run_program
 
 __all__ = ["SimRobot"]
 
@@ -329,7 +329,8 @@ class SimRobot(SimDevice):
             believed = float(now_r if now_r is not None else self.cell.tool(tool).radius_mm)
             depth = max(0.0, depth + self.true_radius_mm(tool) - believed)
         # a pass the power cut short goes on from the last point the controller kept, not from the start
-        first = max(int((self.resume or {}).get("point", 0)), 0)
+        moves = sum(1 for c in main_procedure(program).calls if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ"))
+        first = min(max(int((self.resume or {}).get("point", 0)), 0), max(moves - 1, 0))
         try:  # the virtual controller's motion, with the tooldata as the system module holds it now
             motion = run_program(program, self.robot, self.q, start_move=first)
         except RapidError as e:
