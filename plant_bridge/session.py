@@ -101,8 +101,8 @@ class Bus:
         payload = msg if isinstance(msg, (bytes, bytearray)) else encode(msg)
         self.publisher(key).put(bytes(payload))
 
-    def put_io(self, device: str, signal: str, value: Any) -> None:
-        self.put(self.keys.io(device, signal), IoSignal(value=value, ts=self.clock.now()))
+    def put_io(self, device: str, signal: str, value: Any, ts: float | None = None) -> None:
+        self.put(self.keys.io(device, signal), IoSignal(value=value, ts=self.clock.now() if ts is None else ts))
 
     def event(self, severity: str, message: str, *, code: str | None = None, order_id: str | None = None,
               source: str | None = None) -> Event:

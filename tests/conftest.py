@@ -21,10 +21,18 @@ REPO = Path(__file__).resolve().parent.parent
 PREFIX = "ipp/finishing/cell-1"
 
 
+_HANDED: set[int] = set()
+
+
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A free port not handed out before in this run (the system may give a just-released port again)."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = int(s.getsockname()[1])
+        if port not in _HANDED:
+            _HANDED.add(port)
+            return port
 
 
 def raw_session(connect: list[str] | None = None, listen: list[str] | None = None) -> zenoh.Session:

@@ -30,6 +30,7 @@ class Rig:
         self.clock = SimClock(time_scale)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.signals: dict[str, list[Any]] = {}
+        self.stamps: dict[str, list[float]] = {}  # the `ts` of every value in `signals`
         self.events: list[dict] = []
         self.lock = threading.Lock()
 
@@ -60,9 +61,10 @@ class Rig:
 
     def _on_io(self, sample: Any) -> None:
         key = str(sample.key_expr)[len(PREFIX) + 4:]
-        value = json.loads(sample.payload.to_bytes())["value"]
+        message = json.loads(sample.payload.to_bytes())
         with self.lock:
-            self.signals.setdefault(key, []).append(value)
+            self.signals.setdefault(key, []).append(message["value"])
+            self.stamps.setdefault(key, []).append(float(message["ts"]))
 
     def _on_event(self, sample: Any) -> None:
         with self.lock:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import datetime as dt
 import json
 
 import pytest
@@ -47,6 +48,13 @@ async def _scenario() -> None:
             assert {"hard-brush.speed_rpm", "suction", "storage.18.occupied"} <= names
             speed = await client.get_node(ua.NodeId("plc.Signals.hard-brush.speed_rpm", ns)).read_value()
             assert abs(speed - 500.0) < 12
+            # a value's `ts` on Zenoh is the PLC's own time of it: its OPC UA SourceTimestamp (the scan's, on
+            # the simulation clock), not the time the bridge heard it
+            suction = await client.get_node(ua.NodeId("plc.Signals.suction", ns)).read_data_value()
+            stamp = suction.SourceTimestamp.replace(tzinfo=suction.SourceTimestamp.tzinfo or dt.UTC).timestamp()
+            with rig.lock:
+                heard = rig.stamps["plc/suction"][-1]
+            assert abs(heard - stamp) < 1e-3, (heard, stamp)
             ack = json.loads(await client.get_node(ua.NodeId("plc.Command.Ack", ns)).read_value())
             assert ack["command"] == "roller_speed" and ack["ok"] is False  # the last one was the refusal
 

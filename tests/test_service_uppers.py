@@ -16,6 +16,7 @@ from tests.test_service import Mes
 pytestmark = pytest.mark.slow
 
 PLAN_FORCE_N = {"suede-refresh": 12.0, "fabric-care": 10.0}  # config/plans: brush soft ... force=
+PASSES = 2 * 3  # both plans: a pair, the soft brush on paths=toe,vamp,heel
 WINDOW_N = 2.0
 
 
@@ -27,7 +28,7 @@ def _order(order_id: str, model: str, upper: str, plan: str) -> dict:
 def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Path) -> None:
     svc = start_service(tmp_path, time_scale=40)  # a pass lasts ~0.1 s of wall time: the PLC publishes it
     mes = None
-    events: list[tuple[str, str, float]] = []  # (plan, signal, value) of the soft brush, in arrival order
+    events: list[tuple[str, str, float, float]] = []  # (plan, signal, value, ts) of the soft brush
     lock = threading.Lock()
     current = {"order": ""}
     try:
@@ -38,9 +39,9 @@ def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Pat
             key = str(sample.key_expr).rsplit("/", 1)[-1]
             if key not in ("soft-brush.force_n", "soft-brush.pressing_depth_mm"):
                 return
-            value = json.loads(sample.payload.to_bytes())["value"]
+            message = json.loads(sample.payload.to_bytes())
             with lock:
-                events.append((current["order"], key, float(value)))
+                events.append((current["order"], key, float(message["value"]), float(message["ts"])))
 
         sub = mes.session.declare_subscriber(f"{PREFIX}/io/plc/*", on_plc)
         for oid, model, upper, plan in (("SUEDE-1", "ankle-boot", "suede", "suede-refresh"),
@@ -56,15 +57,30 @@ def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Pat
         assert stop_service(svc) == 0, svc.log()
 
     for plan, force in PLAN_FORCE_N.items():
-        mine = [(k, v) for p, k, v in events if p == plan]
-        # a force sample in the felt: the PLC says the shoe is pressed in (depth) and the drive feels it (a
-        # force of 0 is the drive between two passes, published before the next pass's depth arrives)
-        inside, depth = [], 0.0
-        for k, v in mine:
+        # in the PLC's time (`ts`: the scan that sampled them; OPC UA delivers a subscription's changes item by
+        # item, not in the order they happened): the depth a force was felt at is the last one the PLC
+        # sampled up to that scan. A pressing: the scans from the depth's rise over 0.5 mm to its fall under it.
+        # Its first and last depth are the shoe entering and leaving the felt along the tool's axis (the
+        # approach and retract, 5-6 mm at 50 mm/s: ~0.1 s, within one 0.8 s scan at this time scale): the
+        # force there passes through every value up to the plan's, as it must; the path is what lies between.
+        # (A force of 0 is the drive between two passes.)
+        mine = sorted(((ts, not k.endswith("pressing_depth_mm"), k, v) for p, k, v, ts in events if p == plan))
+        runs: list[list[float]] = []
+        felt: list[tuple[float, int, int]] = []  # (force, pressing, index of its depth in the pressing)
+        depth = 0.0
+        for _, _, k, v in mine:
             if k.endswith("pressing_depth_mm"):
+                if v > 0.5 and depth <= 0.5:
+                    runs.append([])
+                if v > 0.5:
+                    runs[-1].append(v)
                 depth = v
             elif depth > 0.5 and v > 0.0:
-                inside.append((v, depth))
-        assert len(inside) >= 5, (plan, len(inside))  # the felt was pressed, and the PLC said so
-        off = [(round(f, 2), round(d, 2)) for f, d in inside if abs(f - force) > WINDOW_N]
-        assert not off, (plan, force, off[:10], len(off), len(inside))
+                felt.append((v, len(runs) - 1, len(runs[-1]) - 1))
+        # the path's depth is the pressing's deepest (the ramps rise to it and fall from it); a path's depth
+        # barely changes, and the PLC publishes a change only: a pressing may hold no sample but its ends
+        inside = [(f, runs[r][i]) for f, r, i in felt if 0 < i < len(runs[r]) - 1]
+        deepest = [max((f, runs[r][i]) for f, r, i in felt if r == n) for n in sorted({r for _, r, _ in felt})]
+        assert len(runs) >= PASSES and len(deepest) >= PASSES, (plan, runs)  # the felt was pressed each pass
+        off = [(round(f, 2), round(d, 2)) for f, d in inside + deepest if abs(f - force) > WINDOW_N]
+        assert not off, (plan, force, off[:10], len(off), len(inside), len(deepest))

@@ -57,8 +57,10 @@ class Device(ABC):
         """The device's own activity besides commands (signal publishing, physics)."""
         await asyncio.Event().wait()
 
-    def publish(self, signal: str, value: Any) -> None:
-        self.bus.put_io(self.name, signal, value)
+    def publish(self, signal: str, value: Any, ts: float | None = None) -> None:
+        """Put one signal's value on `P/io/<device>/<signal>`; `ts` the device's own time of it (an OPC UA
+        value's SourceTimestamp), else the time it arrived."""
+        self.bus.put_io(self.name, signal, value, ts)
 
     # ------------------------------------------------------------------ life cycle
     async def start(self) -> None:

@@ -58,12 +58,23 @@ def from_ua(value: Any) -> Any:
     return str(value)
 
 
+def _source_time(data: Any) -> float | None:
+    """A data change's SourceTimestamp in unix seconds (None if the server gave none)."""
+    try:
+        stamp = data.monitored_item.Value.SourceTimestamp
+    except AttributeError:
+        return None
+    if not isinstance(stamp, dt.datetime):
+        return None
+    return (stamp if stamp.tzinfo else stamp.replace(tzinfo=dt.UTC)).timestamp()
+
+
 class _Handler:
     def __init__(self, adapter: OpcUaAdapter) -> None:
         self.adapter = adapter
 
     def datachange_notification(self, node: Node, val: Any, data: Any) -> None:
-        self.adapter._on_change(node.nodeid, val)
+        self.adapter._on_change(node.nodeid, val, _source_time(data))
 
     def status_change_notification(self, status: Any) -> None:
         self.adapter._broken = f"subscription status {status}"
@@ -165,7 +176,7 @@ class OpcUaAdapter(LinkedDevice):
                 pass
 
     # ------------------------------------------------------------------ signals
-    def _on_change(self, nodeid: ua.NodeId, value: Any) -> None:
+    def _on_change(self, nodeid: ua.NodeId, value: Any, ts: float | None = None) -> None:
         if nodeid == self._ack_node:
             self._on_ack(value)
             return
@@ -177,7 +188,7 @@ class OpcUaAdapter(LinkedDevice):
         signal = self._by_node.get(nodeid)
         if signal is not None:
             self.signals_seen += 1
-            self.publish(signal, from_ua(value))
+            self.publish(signal, from_ua(value), ts)
 
     # ------------------------------------------------------------------ commands
     def _on_ack(self, text: Any) -> None:

@@ -23,7 +23,7 @@ from plant_bridge.errors import DeviceError
 
 __all__ = ["SimDevice", "SignalSink"]
 
-SignalSink = Callable[[str, Any], None]
+SignalSink = Callable[[str, Any, float], None]  # (signal, value, when: simulation unix seconds)
 log = logging.getLogger(__name__)
 
 
@@ -79,10 +79,13 @@ class SimDevice(ABC):
         """Count something the device physically did to a shoe, in its own journal."""
         self.journal.record(self.name, kind, shoe_id, self.cmd_id, detail, amount)
 
-    def publish(self, signal: str, value: Any) -> None:
+    def publish(self, signal: str, value: Any, ts: float | None = None) -> None:
+        """Send one signal's value to the sinks, stamped `ts` (the time it was sampled; now if not given: a
+        scan stamps all it sends with its one time, so that a client pairs the values of one scan)."""
         self.values[signal] = value
+        when = self.clock.now() if ts is None else float(ts)
         for sink in list(self.sinks):
-            sink(signal, value)
+            sink(signal, value, when)
 
     def refuse(self, command: str, message: str) -> DeviceError:
         return DeviceError(self.name, command, message)

@@ -97,7 +97,7 @@ class RobotLineServer:
             return
         w.write(line.encode() + b"\n")
 
-    def _on_signal(self, signal: str, value: Any) -> None:
+    def _on_signal(self, signal: str, value: Any, _ts: float) -> None:
         self._send(f"STAT {signal} {json.dumps(value)}")
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:

@@ -24,6 +24,7 @@ is neither a number, a boolean nor a string is JSON in a String.
 from __future__ import annotations
 
 import asyncio
+import datetime
 import json
 import logging
 from typing import Any
@@ -132,8 +133,8 @@ class OpcUaDeviceServer:
             self.server = None
 
     # ------------------------------------------------------------------ signals
-    def _on_signal(self, signal: str, value: Any) -> None:
-        self._pending[signal] = value
+    def _on_signal(self, signal: str, value: Any, ts: float) -> None:
+        self._pending[signal] = (value, ts)
         self._dirty.set()
 
     async def _writer(self) -> None:
@@ -145,14 +146,15 @@ class OpcUaDeviceServer:
     async def _flush(self) -> None:
         pending, self._pending = self._pending, {}
         added = False
-        for signal, value in pending.items():
-            added = await self._write(signal, value) or added
+        for signal, (value, ts) in pending.items():
+            added = await self._write(signal, value, ts) or added
         if added:
             version = int(await self._model.read_value()) + 1
             await self._model.write_value(ua.Variant(version, ua.VariantType.UInt32))
 
-    async def _write(self, signal: str, value: Any) -> bool:
-        """Write one signal; create its variable first if it is new (True then)."""
+    async def _write(self, signal: str, value: Any, ts: float | None = None) -> bool:
+        """Write one signal, with `ts` (unix seconds) as its SourceTimestamp; create its variable first if it
+        is new (True then)."""
         variant = to_variant(value)
         vtype = self._vtypes.get(signal)
         if vtype == ua.VariantType.Double and variant.VariantType == ua.VariantType.Int64:
@@ -173,7 +175,8 @@ class OpcUaDeviceServer:
                         vtype, variant.VariantType)
             variant = ua.Variant(json.dumps(value), ua.VariantType.String) if vtype == ua.VariantType.String \
                 else variant
-        await self.server.write_attribute_value(nid, ua.DataValue(variant))
+        stamp = None if ts is None else datetime.datetime.fromtimestamp(ts, datetime.UTC)
+        await self.server.write_attribute_value(nid, ua.DataValue(variant, SourceTimestamp=stamp))
         return False
 
     # ------------------------------------------------------------------ commands

@@ -229,6 +229,7 @@ class SimPlc(SimDevice):
             values[f"{n}.contact_work_kj"] = round(w, 4)
         for idx, shoe in self.floor.storages.items():
             values[f"storage.{idx}.occupied"] = shoe is not None
+        ts = self.clock.now()  # one scan, one time: its values are sampled together
         full = time.monotonic() - self._last_full > 1.0
         if full:
             self._last_full = time.monotonic()
@@ -236,7 +237,7 @@ class SimPlc(SimDevice):
             old = self._published.get(k, object())
             if full or not _close(old, v):
                 self._published[k] = v
-                self.publish(k, v)
+                self.publish(k, v, ts)
 
 
 def _close(a: Any, b: Any) -> bool:

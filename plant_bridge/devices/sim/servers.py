@@ -10,6 +10,7 @@ comes back with its set points lost), `drop_robot_line(down_s)` (the line is cut
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import socket
@@ -39,9 +40,19 @@ log = logging.getLogger(__name__)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+    return free_ports(1, host)[0]
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """`n` distinct free ports: every socket is held until all are chosen (one at a time, the system may hand
+    out a port it just released again: two servers of the plant then race for it)."""
+    with contextlib.ExitStack() as stack:
+        ports = []
+        for _ in range(n):
+            s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
+            s.bind((host, 0))
+            ports.append(int(s.getsockname()[1]))
+        return ports
 
 
 @dataclass(frozen=True)
@@ -53,8 +64,9 @@ class SimPorts:
     robot_rws: int = 0  # the robot's Robot Web Services (served when plant.toml's [robot] protocol is "rws")
 
     def resolved(self) -> SimPorts:
-        return SimPorts(*(p or free_port() for p in (self.plc, self.scada, self.robot_line, self.robot_ftp,
-                                                     self.robot_rws)))
+        given = self.listed()
+        fresh = iter(p for p in free_ports(2 * len(given)) if p not in given)
+        return SimPorts(*(p or next(fresh) for p in given))
 
     def listed(self) -> list[int]:
         return [self.plc, self.scada, self.robot_line, self.robot_ftp, self.robot_rws]
