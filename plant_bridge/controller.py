@@ -30,6 +30,8 @@ from plant_bridge.work import Action, ShoeRun, Visit
 from twin.cell import Cell
 from twin.cell_tools import TOOLS_MODULE, tool_name, tooldata_value, tools_module
 from twin.errors import TwinError
+from twin.loads import load_record, shoe_load
+from twin.shoes import shoe_mesh
 from twin.state import ShoeInCell, TwinState
 
 __all__ = ["Controller"]
@@ -70,6 +72,7 @@ class Controller:
         self._seq = 0
         self.uploaded: set[str] = set()
         self.tooldata_sent: dict[str, str] = {}  # tooldata name -> the value the robot's system module holds
+        self._loads: dict[tuple[str, float, str, str | None], dict[str, float] | None] = {}  # by shoe: GripLoad
 
     # ------------------------------------------------------------------ orders in
     def add_shoes(self, runs: list[ShoeRun]) -> None:
@@ -323,11 +326,25 @@ class Controller:
             self.bus.event("info", f"the robot's {name} follows {tool}'s calibration now", code="tooldata",
                            source="controller")
 
+    async def _shoe_load(self, shoe: ShoeRun) -> dict[str, float] | None:
+        """The shoe on its last as the take's loaddata record (the mesh's mass and inertia, as the path modules'
+        GripLoad has it); None for a mesh that is no closed volume (its mass is unknown: the robot keeps load0)."""
+        key = (shoe.model, float(shoe.size_eu), shoe.side, shoe.mesh)
+        if key not in self._loads:
+            try:
+                self._loads[key] = await asyncio.to_thread(_load_of, self.cell, *key)
+            except TwinError as e:  # the programs were made from this mesh: it should not happen; the shoe goes on
+                self.bus.event("warning", f"shoe {shoe.shoe_id}: no GripLoad for it ({e}); the robot keeps load0",
+                               code="grip-load", source="controller", order_id=shoe.order_id)
+                self._loads[key] = None
+        return self._loads[key]
+
     async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None, cmd_id: str) -> None:
         args: dict[str, Any] = dict(action.args)
         if action.device == "robot":
             if action.command == "take":
                 args["shoe_id"] = shoe.shoe_id
+                args["load"] = await self._shoe_load(shoe)  # GripLoad at the grip (put: load0)
                 if args.get("source") == "storage":
                     args["storage"] = shoe.storage
             elif action.command == "put":
@@ -433,3 +450,8 @@ class Controller:
             self.reserved.pop(target, None)  # reserved for a put that never happened
             shoe.target_storage = None
         self.book.set_state(shoe.order_id, "failed", reason)
+
+
+def _load_of(cell: Cell, model: str, size_eu: float, side: str, mesh: str | None) -> dict[str, float] | None:
+    surface = shoe_mesh(cell, model, size_eu, side, mesh)
+    return load_record(shoe_load(cell, surface)) if surface.is_volume else None

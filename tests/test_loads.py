@@ -14,7 +14,7 @@ import trimesh
 from twin.cell import load_cell
 from twin.cell_tools import tools_module
 from twin.geometry import quat_to_matrix
-from twin.loads import gripper_load, shoe_load
+from twin.loads import gripper_load, load_from_record, load_record, shoe_load
 from twin.optimiser import StepSpec, optimise_paths
 from twin.rapid import read_module
 from twin.rapid_syntax import check_module
@@ -75,3 +75,23 @@ def test_a_path_module_carries_the_gripper_in_tload_and_sets_the_shoe_by_griploa
     volume = shoe_mesh(cell, "oxford", 42.0, "right").volume
     m = read_module(text, robot, loaded=[system])
     assert m.grip_load_kg == pytest.approx(volume * cell.gripper.load_density_kg_m3, rel=1e-3)
+
+
+def test_the_take_commands_load_record_carries_the_loaddata_and_refuses_a_broken_one() -> None:
+    cell = load_cell()
+    box = trimesh.creation.box(extents=(0.25, 0.1, 0.08))
+    load = shoe_load(cell, box)
+    back = load_from_record(load_record(load))
+    assert back.mass_kg == pytest.approx(0.25 * 0.1 * 0.08 * cell.gripper.load_density_kg_m3, rel=1e-6)
+    np.testing.assert_allclose(back.cog, load.cog, atol=1e-6)  # the record holds mm, the load m
+    np.testing.assert_allclose(back.aom, load.aom, atol=1e-6)
+    np.testing.assert_allclose(back.inertia, load.inertia, atol=1e-6)
+    good = load_record(load)
+    for broken, what in (({k: v for k, v in good.items() if k != "cog_z_mm"}, "lacks cog_z_mm"),
+                         ({**good, "mass_kg": 0.0}, "mass must be > 0"),
+                         ({**good, "aom_q1": 2.0}, "unit quaternion"),
+                         ({**good, "ix_kgm2": "heavy"}, "numbers"),
+                         ({**good, "iy_kgm2": float("nan")}, "finite"),
+                         ([1.0, 2.0], "record")):
+        with pytest.raises(ValueError, match=what):
+            load_from_record(broken)

@@ -24,6 +24,8 @@ from tests.protocol_rig import Rig
 from tests.rapid_modules import module_of_joints
 from twin.cell import default_config_dir
 from twin.cell_tools import TOOLS_MODULE, tool_name, tooldata_value, tools_module
+from twin.loads import load_record
+from twin.rapid import Load
 from twin.rapid_syntax import check_module
 
 
@@ -79,9 +81,17 @@ async def _scenario(template) -> None:  # noqa: ANN001
             want.declaration("v").value)
 
         # a macro with its arguments as RAPID data: the shoe from the line into the gripper
+        # (GripLoad at the grip: the shoe's loaddata as cell_macros' num a_load__<field>; a broken one refused)
         rig.floor.transfer = "S-9"
-        took = await c.call("robot", "take", {"source": "transfer", "shoe_id": "S-9"}, timeout_s=120)
+        load = load_record(Load(1.25, (0.01, -0.02, 0.15), (1.0, 0.0, 0.0, 0.0), (0.002, 0.003, 0.004)))
+        with pytest.raises(DeviceError, match="mass must be > 0"):
+            await c.call("robot", "take", {"source": "transfer", "shoe_id": "S-9", "load": {**load, "mass_kg": 0.0}},
+                         timeout_s=120)
+        assert rig.floor.gripper is None and rig.floor.transfer == "S-9" and sim.payload is None
+        took = await c.call("robot", "take", {"source": "transfer", "shoe_id": "S-9", "load": load}, timeout_s=120)
         assert took["shoe_id"] == "S-9" and rig.floor.gripper == "S-9"
+        assert sim.payload is not None and sim.payload.mass_kg == 1.25
+        np.testing.assert_allclose(sim.payload.cog, (0.01, -0.02, 0.15), atol=1e-9)
         await rig.until(lambda: rig.last("robot", "io") == {"diShoeHeld": 1}, 5, "the gripper's input")
 
         # a path module: program pointer, start, the execution state followed to its end

@@ -7,10 +7,13 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from tests.conftest import PREFIX, get_json, raw_session, start_service, stop_service, wait_ready
+from twin.cell import load_cell
+from twin.shoes import shoe_mesh
 
 pytestmark = pytest.mark.slow
 
@@ -85,12 +88,25 @@ class Mes:
         self.session.close()
 
 
+def _mesh_mass_kg(model: str, size_eu: float, side: str) -> float:
+    """The shoe on its last: the mesh's volume by the divergence theorem (its own triangles) x the cell's density."""
+    cell = load_cell()
+    mesh = shoe_mesh(cell, model, size_eu, side, None)
+    v = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
+    volume = float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+    return abs(volume) * cell.gripper.load_density_kg_m3
+
+
 def test_orders_good_duplicate_and_bad(tmp_path: Path) -> None:
     svc = start_service(tmp_path, time_scale=200)
     mes = None
+    robot: list[tuple[str, object]] = []  # (signal, value) of the robot's holding and payload, in arrival order
     try:
         mes = Mes(svc.endpoint)
         wait_ready(svc, mes.session)
+        mes.subs.append(mes.session.declare_subscriber(
+            f"{PREFIX}/io/robot/*", lambda s: robot.append((str(s.key_expr).rsplit("/", 1)[-1],
+                                                            json.loads(s.payload.to_bytes())["value"]))))
 
         mes.put("GOOD-1", order("GOOD-1"))
         mes.wait_state("GOOD-1", {"accepted", "planned", "in_progress"}, 30)
@@ -147,6 +163,13 @@ def test_orders_good_duplicate_and_bad(tmp_path: Path) -> None:
         assert len(one) == 1 and one[0]["state"] == "done"
 
         # the twin saw the shoes travel and answers get
+        # GripLoad at the take and at the put: the robot carries the shoe's mass while it holds it, then none
+        payloads = [v for k, v in robot if k == "payload_kg"]
+        held = [float(v) for v in payloads if v]
+        assert held and payloads[-1] == 0.0, payloads
+        assert any(abs(m - _mesh_mass_kg("oxford", 42, side)) < 0.005 for side in ("right", "left") for m in held)
+        assert all(min(abs(m - _mesh_mass_kg("oxford", 42, side)) for side in ("right", "left")) < 0.005
+                   for m in held), (held, [_mesh_mass_kg("oxford", 42, s) for s in ("right", "left")])
         twin = get_json(mes.session, f"{PREFIX}/twin/state")[0]
         assert twin["orders"]["GOOD-1"] == "done"
         assert len(twin["storages"]) == 18

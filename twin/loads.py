@@ -17,7 +17,41 @@ from twin.cell import Cell
 from twin.geometry import matrix_to_quat
 from twin.rapid import Load
 
-__all__ = ["gripper_load", "shoe_load"]
+__all__ = ["gripper_load", "shoe_load", "load_record", "load_from_record", "LOAD_FIELDS"]
+
+# a load as a command's flat record (every protocol carries flat numbers: RWS writes each as cell_macros' num
+# `a_load__<field>`, which the take routine assembles into the loaddata it gives GripLoad)
+LOAD_FIELDS = ("mass_kg", "cog_x_mm", "cog_y_mm", "cog_z_mm", "aom_q1", "aom_q2", "aom_q3", "aom_q4",
+               "ix_kgm2", "iy_kgm2", "iz_kgm2")
+
+
+def load_record(load: Load) -> dict[str, float]:
+    """`load` as the take command's flat record (`LOAD_FIELDS`; the centre of gravity in mm, as RAPID has it)."""
+    values = (load.mass_kg, *(1000.0 * c for c in load.cog), *load.aom, *load.inertia)
+    return {k: round(float(v), 6) for k, v in zip(LOAD_FIELDS, values, strict=True)}
+
+
+def load_from_record(record: object) -> Load:
+    """The Load of a take command's record; ValueError naming what is wrong (a field missing, a mass <= 0, an
+    orientation that is not a unit quaternion)."""
+    if not isinstance(record, dict):
+        raise ValueError(f"load must be a record of {', '.join(LOAD_FIELDS)}, got {record!r}")
+    missing = [k for k in LOAD_FIELDS if k not in record]
+    if missing:
+        raise ValueError(f"load lacks {', '.join(missing)}")
+    try:
+        v = {k: float(record[k]) for k in LOAD_FIELDS}
+    except (TypeError, ValueError):
+        raise ValueError(f"load's fields must be numbers, got {record!r}") from None
+    if not all(np.isfinite(list(v.values()))):
+        raise ValueError(f"load's fields must be finite, got {record!r}")
+    if v["mass_kg"] <= 0.0:
+        raise ValueError(f"load's mass must be > 0 kg (a GripLoad of no mass is load0), got {v['mass_kg']}")
+    q = np.array([v["aom_q1"], v["aom_q2"], v["aom_q3"], v["aom_q4"]])
+    if abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
+        raise ValueError(f"load's orientation must be a unit quaternion, got {q.tolist()}")
+    return Load(v["mass_kg"], (v["cog_x_mm"] / 1000.0, v["cog_y_mm"] / 1000.0, v["cog_z_mm"] / 1000.0),
+                tuple(float(x) for x in q), (v["ix_kgm2"], v["iy_kgm2"], v["iz_kgm2"]))  # type: ignore[arg-type]
 
 
 def gripper_load(cell: Cell) -> Load:

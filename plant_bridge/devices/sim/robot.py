@@ -49,6 +49,8 @@ from twin.cell import Cell
 from twin.contact_depth import ContactGauge
 from twin.errors import TwinError
 from twin.geometry import quat_to_matrix
+from twin.loads import load_from_record
+from twin.rapid import Load
 from twin.rapid_syntax import RapidError, RapidProgram, check_module, instruction
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
@@ -81,6 +83,7 @@ class SimRobot(SimDevice):
         self._system_version = 0  # counts the changes to them: a path module is linked again after one
         self.last_motion: Motion | None = None  # what the virtual controller made of the last run
         self.presses: list[tuple[int, int, float]] = []  # the last run's pressing: (first, last sample, depth mm)
+        self.payload: Load | None = None  # what GripLoad set at the take (None: load0, the gripper empty)
         self._load_system_modules()
         self.io_rate_hz = float(cell.sim.get("io_rate_hz", 20.0))
         self.max_wall_rate_hz = 60.0
@@ -91,6 +94,7 @@ class SimRobot(SimDevice):
         self.publish("joints", self.q.tolist())
         self.publish("busy", False)
         self.publish("holding", self.floor.gripper)
+        self.publish("payload_kg", 0.0 if self.payload is None else self.payload.mass_kg)
         self.publish("tool", None)
         while True:
             await asyncio.sleep(1.0)
@@ -165,11 +169,21 @@ class SimRobot(SimDevice):
             return f"storage:{storage}"
         raise self.refuse(command, f"place must be 'transfer' or 'storage', got {kind!r}")
 
+    def _grip_load(self, load: Load | None) -> None:
+        """GripLoad: the payload the controller's dynamics (and the next path module's GripLoad) start from."""
+        self.payload = load
+        self.publish("payload_kg", 0.0 if load is None else load.mass_kg)
+
     async def _take(self, args: dict[str, Any]) -> dict[str, Any]:
         place = self._place_name("take", args.get("source"), args.get("storage"))
         expected = args.get("shoe_id")
+        try:  # the shoe on its last as loaddata (GripLoad at the grip); none given: load0 (an older cell)
+            load = None if args.get("load") is None else load_from_record(args["load"])
+        except ValueError as e:
+            raise self.refuse("take", str(e)) from None
         if self.resume is not None and expected and self.floor.gripper == expected:
             # the power failed after the grip: the shoe is in the gripper, only the lift is left
+            self._grip_load(load)
             await self._move_to(self.taught.place(place).q_approach, 0.3)
             return {"shoe_id": expected, "from": place}
         if self.floor.gripper is not None:
@@ -193,6 +207,7 @@ class SimRobot(SimDevice):
         self.floor.gripper = shoe
         self.floor.changed("transfer" if place == "transfer" else "storages")
         self.publish("holding", shoe)
+        self._grip_load(load)
         await self._move_to(p.q_approach, 0.3)
         return {"shoe_id": shoe, "from": place}
 
@@ -202,6 +217,7 @@ class SimRobot(SimDevice):
         expected = args.get("shoe_id")
         if self.resume is not None and shoe is None and expected and self._at(place, expected):
             # the power failed after the release: the shoe is where it was put, only the retreat is left
+            self._grip_load(None)
             await self._move_to(self.taught.place(place).q_approach, 0.3)
             return {"shoe_id": expected, "to": place}
         if shoe is None:
@@ -222,6 +238,7 @@ class SimRobot(SimDevice):
         self.floor.changed("storages")
         self.record("put", shoe, place)
         self.publish("holding", None)
+        self._grip_load(None)  # GripLoad load0
         self.publish("placed", {"shoe_id": shoe, "location": location})
         await self._move_to(p.q_approach, 0.3)
         return {"shoe_id": shoe, "to": place}
