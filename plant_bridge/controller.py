@@ -37,6 +37,7 @@ from twin.state import ShoeInCell, TwinState
 __all__ = ["Controller"]
 
 log = logging.getLogger(__name__)
+LINE_WAIT_S = 600.0  # a requested shoe not at the transfer after this long of the SCADA up fails
 
 
 class Controller:
@@ -295,15 +296,25 @@ class Controller:
             self.store.set_meta("clock", self.clock.now())
 
     async def _bring_from_line(self, shoe: ShoeRun) -> None:
-        if self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id:
+        held = self.state.io.get("robot", {}).get("holding") == shoe.shoe_id
+        if self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id and not held:
             shoe.state = "requested"
             self._status(shoe, "requested", "line")
             await self.devices.call("scada", "request_shoe", {"shoe_id": shoe.shoe_id, "order_id": shoe.order_id},
                                     timeout_s=30, cmd_id=f"{shoe.shoe_id}.request")
-        deadline = self.clock.now() + 600.0
-        while self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id:
-            if self.clock.now() > deadline:
-                raise DeviceError("scada", "request_shoe", f"{shoe.shoe_id} did not arrive at the transfer")
+        # the robot may have it already: taken just before the cell went down, its take not yet written (the
+        # take is then skipped: `_already_done`). The line's time runs only while the SCADA is there: a plant
+        # down for a while (restarted, its link lost) holds the shoe where it is, it does not fail it
+        waited, last = 0.0, self.clock.now()
+        while self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id \
+                and self.state.io.get("robot", {}).get("holding") != shoe.shoe_id:
+            now = self.clock.now()
+            if self.state.io.get("scada", {}).get("connected", True):
+                waited += now - last
+            last = now
+            if waited > LINE_WAIT_S:
+                raise DeviceError("scada", "request_shoe", f"{shoe.shoe_id} did not arrive at the transfer within "
+                                                           f"{LINE_WAIT_S:.0f} s of the line running")
             await asyncio.sleep(0.005)
         shoe.state = "active"
         self._status(shoe, "arrived", "transfer")

@@ -197,3 +197,51 @@ def test_kill_service_plant_or_both_at_random_moments(tmp_path: Path, seed: int,
     assert sorted(floor["finished"]) == shoes
     assert all(v is None for v in floor["storages"].values()), floor
     assert floor["gripper"] is None
+
+
+def test_a_service_killed_as_the_robot_lifts_a_shoe_off_the_line_finishes_it(tmp_path: Path) -> None:
+    """The robot has gripped the pair's first shoe at the transfer, the service dies before the take is written:
+    the restarted service finds the shoe in the gripper (not at the transfer, where it will never come again),
+    skips the take and finishes the order. (At time scale 10 the lift after the grip takes ~20 ms of wall time;
+    the test checks that its kill landed there: the take not in the service's store, the shoe in the gripper.)"""
+    scale, oid = 10, "LIFT-1"
+    svc = start_service(tmp_path, time_scale=scale)
+    endpoint, state = svc.endpoint, tmp_path / "state"
+    port = int(endpoint.rsplit(":", 1)[1])
+    mes = raw_session(connect=[endpoint])
+    gripped = threading.Event()
+
+    def on_holding(sample) -> None:  # noqa: ANN001
+        if json.loads(sample.payload.to_bytes()).get("value") == f"{oid}-R" and not gripped.is_set():
+            svc.proc.send_signal(signal.SIGKILL)
+            gripped.set()
+
+    try:
+        wait_ready(svc, mes)
+        sub = mes.declare_subscriber(f"{PREFIX}/io/robot/holding", on_holding)
+        mes.put(f"{PREFIX}/mes/orders/{oid}", json.dumps(order(oid)).encode())
+        assert gripped.wait(120), svc.log()[-3000:]
+        svc.proc.wait()
+        sub.undeclare()
+        db = sqlite3.connect(state / "cell.db")
+        try:
+            taken = db.execute("SELECT COUNT(*) FROM actions_done WHERE shoe_id = ? AND command = 'take'",
+                               (f"{oid}-R",)).fetchone()[0]
+        finally:
+            db.close()
+        floor = json.loads((state / "sim-floor.json").read_text())
+        assert taken == 0 and floor["gripper"] == f"{oid}-R", (taken, floor["gripper"])  # the case, as meant
+        svc = start_service(tmp_path, time_scale=scale, listen_port=port)
+        wait_ready(svc, mes)
+        deadline = time.monotonic() + 240
+        while (st := _states(endpoint).get(oid)) not in ("done", "failed"):
+            assert time.monotonic() < deadline and svc.alive(), (st, svc.log()[-3000:])
+            time.sleep(0.3)
+        assert st == "done", svc.log()[-3000:]
+    finally:
+        mes.close()
+        assert stop_service(svc) == 0, svc.log()
+    passes, cream, puts = _per_shoe(_physical(state))
+    assert cream == {f"{oid}-R": 1.0, f"{oid}-L": 1.0}, cream  # each pass once, after the crash as before it
+    assert all(n == 1 for n in passes.values()) and len(passes) == 4, passes
+    assert Counter(shoe for shoe, place in puts if place == "transfer") == Counter([f"{oid}-R", f"{oid}-L"]), puts
