@@ -33,6 +33,10 @@ from twin.robot import Robot
 
 __all__ = ["PathSolution", "PathOptimiser", "path_times"]
 
+# the seeds solved, best clearance first, until one is feasible: two found the oxford 35's right toe on the hard
+# felt only with its wrist 4.2-4.6 mm from the pedestal on one machine (5 mm needed; feasible on another, the
+# solver's path turning on the last bits of the floating point); the third seed clears it by 22.8 mm
+SEEDS_TRIED = 3
 DEEP_M = 0.0008  # [m] a point this much deeper in the tool than pressed is looked at again (the check allows 1 mm)
 _UPRIGHT = np.zeros(N_PARAMS, dtype=bool)
 _UPRIGHT[[TILT_X, TILT_Y, OFFSET_Y]] = True  # what a roller's path is retried without (the tool on the axis)
@@ -106,7 +110,7 @@ class PathOptimiser:
         depths = self._fixed_felt_depths(task)
         best: tuple[tuple, PathState, Evaluation, int] | None = None
         first_gap: int | None = None
-        for seed in seeds(self.kin, task, self.gains, seed_q, keep=2, clearance=self._clearance_score(pairs)):
+        for seed in seeds(self.kin, task, self.gains, seed_q, keep=SEEDS_TRIED, clearance=self._clearance_score(pairs)):
             if not seed.reachable:
                 gap = int(np.flatnonzero(np.isnan(seed.q).any(axis=1))[0])
                 first_gap = gap if first_gap is None else max(first_gap, gap)
