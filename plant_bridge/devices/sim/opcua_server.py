@@ -161,21 +161,23 @@ class OpcUaDeviceServer:
             variant = ua.Variant(float(value), ua.VariantType.Double)
         elif vtype == ua.VariantType.Int64 and isinstance(value, float) and value.is_integer():
             variant = ua.Variant(int(value), ua.VariantType.Int64)
+        stamp = None if ts is None else datetime.datetime.fromtimestamp(ts, datetime.UTC)
         nid = self._vars.get(signal)
+        assert self.server is not None
         if nid is None:
             vtype = variant.VariantType
             nid = self._nid(f"Signals.{signal}")
             await self._signals.add_variable(nid, ua.QualifiedName(signal, self.ns), variant,
                                              datatype=ua.NodeId(vtype.value))
             self._vars[signal], self._vtypes[signal] = nid, vtype
+            # its first value with its time too (a new variable's is the server's wall clock)
+            await self.server.write_attribute_value(nid, ua.DataValue(variant, SourceTimestamp=stamp))
             return True
-        assert self.server is not None
         if variant.VariantType != vtype:
             log.warning("%s: signal %s changed type (%s to %s); the value is sent as text", self.name, signal,
                         vtype, variant.VariantType)
             variant = ua.Variant(json.dumps(value), ua.VariantType.String) if vtype == ua.VariantType.String \
                 else variant
-        stamp = None if ts is None else datetime.datetime.fromtimestamp(ts, datetime.UTC)
         await self.server.write_attribute_value(nid, ua.DataValue(variant, SourceTimestamp=stamp))
         return False
 
