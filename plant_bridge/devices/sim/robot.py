@@ -150,7 +150,7 @@ class SimRobot(SimDevice):
             if command == "run":
                 return await self._run_module(args)
             if command == "tooldata":
-                return self._tooldata(args)
+                return self.write_tooldata(args)
             if command == "probe":
                 return await self._probe(args)
             if command == "home":
@@ -297,7 +297,7 @@ class SimRobot(SimDevice):
         moves = sum(1 for proc in program.procedures.values() for c in proc.calls if c.name.lower().startswith("move"))
         return {"module": name, "points": moves, "bytes": st.st_size}
 
-    def _tooldata(self, args: dict[str, Any]) -> dict[str, Any]:
+    def write_tooldata(self, args: dict[str, Any]) -> dict[str, Any]:
         """Write a system module's PERS tooldata (and its file, so that the value outlives a restart)."""
         name, value = args.get("name"), args.get("value")
         if not isinstance(name, str) or not isinstance(value, str):

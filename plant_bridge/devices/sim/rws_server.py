@@ -182,7 +182,7 @@ class SimRwsServer:
             self.data[name] = value
             return web.Response(status=204)
         try:
-            self.robot._tooldata({"name": name, "value": value})  # the system module's PERS, as SetDataVal does
+            self.robot.write_tooldata({"name": name, "value": value})  # the system module's PERS, as SetDataVal does
         except DeviceError as e:
             return self._fail(400, e.message)
         return web.Response(status=204)
