@@ -38,6 +38,7 @@ __all__ = ["Controller"]
 
 log = logging.getLogger(__name__)
 LINE_WAIT_S = 600.0  # a requested shoe not at the transfer after this long of the SCADA up fails
+ROBOT_WAIT_S = 600.0  # a module upload or a tooldata write waits this long for a controller that restarts
 
 
 class Controller:
@@ -327,12 +328,12 @@ class Controller:
         every path module on it follows without being uploaded again."""
         if TOOLS_MODULE not in self.uploaded:
             await self.devices.call("robot", "upload", {"module": TOOLS_MODULE, "text": tools_module(self.cell)},
-                                    timeout_s=30)
+                                    timeout_s=ROBOT_WAIT_S)
             self.uploaded.add(TOOLS_MODULE)
             self.tooldata_sent = {tool_name(t): tooldata_value(self.cell, t) for t in self.cell.tools}
         name, value = tool_name(tool), tooldata_value(self.cell, tool)
         if self.tooldata_sent.get(name) != value:
-            await self.devices.call("robot", "tooldata", {"name": name, "value": value}, timeout_s=30)
+            await self.devices.call("robot", "tooldata", {"name": name, "value": value}, timeout_s=ROBOT_WAIT_S)
             self.tooldata_sent[name] = value
             self.bus.event("info", f"the robot's {name} follows {tool}'s calibration now", code="tooldata",
                            source="controller")
@@ -375,7 +376,8 @@ class Controller:
                     text = shoe.modules.get(module)
                     if text is None:
                         raise DeviceError("robot", "run", f"module {module} was never generated")
-                    await self.devices.call("robot", "upload", {"module": module, "text": text}, timeout_s=30)
+                    await self.devices.call("robot", "upload", {"module": module, "text": text},
+                                            timeout_s=ROBOT_WAIT_S)
                     self.uploaded.add(module)
                 self._status(shoe, action.step, f"tool:{args.get('tool')}")
             applied = await self.devices.call("robot", action.command, args, timeout_s=600, retries=0, cmd_id=cmd_id)

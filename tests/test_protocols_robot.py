@@ -48,9 +48,25 @@ async def _scenario() -> None:
         with pytest.raises(DeviceError, match="not on the controller"):
             await c.call("robot", "run", {"module": "nothing", "tool": "hard-brush"})
 
+        # the controller down (its line cut, its FTP server gone: a restart) as a module is uploaded: the upload
+        # waits for it to be back, it does not fail
+        line = rig.bridge.device("robot")
+        ftp = rig.servers.ftp
+        assert ftp is not None
+        ftp.stop()
+        rig.servers.drop_robot_line(2.5)
+        await rig.until(lambda: not line.link_up.is_set(), 5, "the bridge seeing the controller gone")
+        heel = _module("heel_w", rig)
+        upload = asyncio.create_task(c.call("robot", "upload", {"module": "heel_w", "text": heel}, timeout_s=600,
+                                            retries=0))
+        await asyncio.sleep(1.5)  # three FTP tries would have failed meanwhile (0.1 s x 2^k apart)
+        assert not upload.done() and not (rig.servers.modules_dir / "heel_w.mod").exists()  # FTP refused so far
+        ftp.start()
+        applied = await upload
+        assert applied["verified"] and (rig.servers.modules_dir / "heel_w.mod").read_bytes() == heel.encode()
+
         # a macro command; the line is cut while it runs; the controller finishes it, the bridge asks
         rig.floor.transfer = "S-9"
-        line = rig.bridge.device("robot")
         done_before = robot.commands_done
         take = asyncio.create_task(c.call("robot", "take", {"source": "transfer", "shoe_id": "S-9"},
                                           timeout_s=600, retries=0))

@@ -194,6 +194,9 @@ class RobotLineAdapter(LinkedDevice):
                 size = await asyncio.to_thread(ftp_upload, self.config, f"{name}.mod", data)
                 break
             except (OSError, EOFError, ftplib.Error) as e:
+                if not self.link_up.is_set():  # the controller is down (restarting, its line lost): the upload
+                    await self.link_up.wait()  # waits for it, as a command over the line does, and is not counted
+                    continue
                 attempt += 1
                 if attempt >= 3:
                     raise DeviceError(self.name, "upload", f"FTP to {self.config.ftp_host}:{self.config.ftp_port} "
