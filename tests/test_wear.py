@@ -21,7 +21,7 @@ BRUSH_PLAN = """plan brush-toe
   brush   hard    speed=500rpm  wax=filling  force=40N  paths=toe
 end
 """
-PAIRS = 6
+PAIRS = 8  # enough wear for the third measurement with room to spare (with 6 it came in the last pair, or not)
 WEAR_RATE = 0.05  # mm/kJ: a shift's wear in minutes
 
 
