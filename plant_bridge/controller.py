@@ -297,18 +297,20 @@ class Controller:
             self.store.set_meta("clock", self.clock.now())
 
     async def _bring_from_line(self, shoe: ShoeRun) -> None:
-        held = self.state.io.get("robot", {}).get("holding") == shoe.shoe_id
-        if self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id and not held:
+        def at(device: str, signal: str) -> bool:
+            return self.state.io.get(device, {}).get(signal) == shoe.shoe_id
+
+        # the robot may have it already: taken just before the cell went down, its take not yet written (the
+        # take is then skipped: `_already_done`)
+        if not at("scada", "shoe_at_transfer") and not at("robot", "holding"):
             shoe.state = "requested"
             self._status(shoe, "requested", "line")
             await self.devices.call("scada", "request_shoe", {"shoe_id": shoe.shoe_id, "order_id": shoe.order_id},
                                     timeout_s=30, cmd_id=f"{shoe.shoe_id}.request")
-        # the robot may have it already: taken just before the cell went down, its take not yet written (the
-        # take is then skipped: `_already_done`). The line's time runs only while the SCADA is there: a plant
-        # down for a while (restarted, its link lost) holds the shoe where it is, it does not fail it
+        # the line's time runs only while the SCADA is there: a plant down for a while (restarted, its link
+        # lost) holds the shoe where it is, it does not fail it
         waited, last = 0.0, self.clock.now()
-        while self.state.io.get("scada", {}).get("shoe_at_transfer") != shoe.shoe_id \
-                and self.state.io.get("robot", {}).get("holding") != shoe.shoe_id:
+        while not at("scada", "shoe_at_transfer") and not at("robot", "holding"):
             now = self.clock.now()
             if self.state.io.get("scada", {}).get("connected", True):
                 waited += now - last
