@@ -24,6 +24,7 @@ from plant_bridge.dispatch import FirstComeDispatcher
 from plant_bridge.errors import DeviceError
 from plant_bridge.messages import ShoeStatus
 from plant_bridge.orders import OrderBook
+from plant_bridge.robot_moves import RobotMoves
 from plant_bridge.session import Bus
 from plant_bridge.store import Store, StoredShoe
 from plant_bridge.work import Action, ShoeRun, Visit
@@ -75,6 +76,9 @@ class Controller:
         self.uploaded: set[str] = set()
         self.tooldata_sent: dict[str, str] = {}  # tooldata name -> the value the robot's system module holds
         self._loads: dict[tuple[str, float, str, str | None], dict[str, float] | None] = {}  # by shoe: GripLoad
+        robot_io = lambda: self.state.io.get("robot", {})  # noqa: E731
+        self.moves = RobotMoves(cell, self._robot_call, self._upload, lambda: robot_io().get("joints"),
+                                lambda: bool(robot_io().get("busy")))
 
     # ------------------------------------------------------------------ orders in
     def add_shoes(self, runs: list[ShoeRun]) -> None:
@@ -196,6 +200,7 @@ class Controller:
             if not self.calibration.probe_due(tool, work):
                 continue
             try:
+                self.moves.forget()  # the probe moves the robot by itself, and ends at home
                 applied = await self.devices.call("robot", "probe", {
                     "tool": tool, "radius_mm": self.cell.tool(tool).radius_mm}, timeout_s=120, retries=0)
                 self.calibration.record_probe(tool, applied.get("sweep", {}), work)
@@ -246,10 +251,14 @@ class Controller:
                     self.book.set_state(shoe.order_id, "in_progress")
                 await self._bring_from_line(shoe)
             self.persist(shoe)
+            self.moves.set_cell(self.cell)
+            await self.moves.prepare([g for a in visit.actions[shoe.action_index:]
+                                      if (g := self._goal(shoe, a, shoe.target_storage, ahead=True)) is not None])
             for i in range(shoe.action_index, len(visit.actions)):
                 action = visit.actions[i]
-                if not (resuming and i == shoe.action_index and self._already_done(shoe, action)):
-                    await self._do(shoe, action, shoe.target_storage, f"{shoe.shoe_id}.{shoe.next_visit}.{i}")
+                again = resuming and i == shoe.action_index
+                if not (again and self._already_done(shoe, action)):
+                    await self._do(shoe, action, shoe.target_storage, f"{shoe.shoe_id}.{shoe.next_visit}.{i}", again)
                 if self.store is not None:
                     self.store.action_done(shoe.shoe_id, shoe.next_visit, i, action.command, self.clock.now())
                 shoe.action_index = i + 1
@@ -353,7 +362,41 @@ class Controller:
                 self._loads[key] = None
         return self._loads[key]
 
-    async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None, cmd_id: str) -> None:
+    def _shoe_held(self, shoe: ShoeRun) -> tuple[str, float, str, str | None]:
+        return (shoe.model, float(shoe.size_eu), shoe.side, shoe.mesh)
+
+    def _goal(self, shoe: ShoeRun, action: Action, target_storage: int | None, ahead: bool = False
+              ) -> tuple[tuple[str, Any], tuple[str, float, str, str | None] | None] | None:
+        """Where a robot action starts, and the shoe held on the way there (`RobotMoves`); None for the others."""
+        if action.device != "robot" or action.command not in ("take", "put", "run"):
+            return None
+        args = action.args
+        if action.command == "run":
+            module = str(args.get("module"))
+            text = shoe.modules.get(module)
+            return None if text is None else (("run", (module, text, str(args.get("tool")))), self._shoe_held(shoe))
+        if action.command == "take":
+            where, n = args.get("source"), shoe.storage
+            holding = not ahead and self.state.io.get("robot", {}).get("holding") == shoe.shoe_id
+        else:
+            where, n, holding = args.get("target"), target_storage, True
+        if where == "storage" and n is None:
+            return None
+        place = "transfer" if where == "transfer" else f"storage:{n}"
+        return (action.command, place), (self._shoe_held(shoe) if holding else None)
+
+    async def _robot_call(self, command: str, args: dict[str, Any], cmd_id: str) -> dict[str, Any]:
+        return await self.devices.call("robot", command, args, timeout_s=600, retries=0, cmd_id=cmd_id)
+
+    async def _upload(self, module: str, text: str) -> None:
+        """The module on the robot (once: a module's name holds a digest of its text)."""
+        if module not in self.uploaded:
+            await self.devices.call("robot", "upload", {"module": module, "text": text}, timeout_s=ROBOT_WAIT_S)
+            self.uploaded.add(module)
+
+    async def _do(self, shoe: ShoeRun, action: Action, target_storage: int | None, cmd_id: str,
+                  again: bool = False) -> None:
+        """One action; `again`: the action a restart interrupted, done once more (the devices resume it)."""
         args: dict[str, Any] = dict(action.args)
         if action.device == "robot":
             if action.command == "take":
@@ -378,11 +421,15 @@ class Controller:
                     text = shoe.modules.get(module)
                     if text is None:
                         raise DeviceError("robot", "run", f"module {module} was never generated")
-                    await self.devices.call("robot", "upload", {"module": module, "text": text},
-                                            timeout_s=ROBOT_WAIT_S)
-                    self.uploaded.add(module)
+                    await self._upload(module, text)
+            goal = self._goal(shoe, action, target_storage)
+            if goal is not None:  # a collision-free transit to where the command starts
+                await self.moves.before(goal[0], goal[1], cmd_id, again)
+            if action.command == "run":
                 self._status(shoe, action.step, f"tool:{args.get('tool')}")
-            applied = await self.devices.call("robot", action.command, args, timeout_s=600, retries=0, cmd_id=cmd_id)
+            applied = await self._robot_call(action.command, args, cmd_id)
+            if goal is not None:
+                self.moves.done(goal[0], applied)
             if action.command == "take":
                 if args.get("source") == "storage" and shoe.storage is not None:
                     self.reserved.pop(shoe.storage, None)
@@ -447,9 +494,12 @@ class Controller:
         self.dispatcher.remove(shoe.shoe_id)
         holding = self.state.io.get("robot", {}).get("holding")
         if holding == shoe.shoe_id:
-            try:  # hand the shoe back to the line rather than keep it in the gripper
-                await self.devices.call("robot", "put", {"target": "transfer", "shoe_id": shoe.shoe_id},
-                                        timeout_s=600, retries=0)
+            try:  # hand the shoe back to the line rather than keep it in the gripper (by a transit: none, it stays)
+                back = ("put", "transfer")
+                await self.moves.before(back, self._shoe_held(shoe), f"{shoe.shoe_id}.failed", False)
+                self.moves.done(back, await self.devices.call("robot", "put", {"target": "transfer",
+                                                                               "shoe_id": shoe.shoe_id},
+                                                              timeout_s=600, retries=0))
                 await self.devices.call("scada", "shoe_done", {"shoe_id": shoe.shoe_id, "failed": True},
                                         timeout_s=30)
                 self._status(shoe, "failed", "out")

@@ -15,6 +15,7 @@ from twin.optimiser import ShoeProgram, StepSpec, module_name, optimise_paths, s
 from twin.rapid import RapidError, confdata, joint_module, read_module, robtarget_module, zone_name
 from twin.rapid_syntax import check_module
 from twin.robot import Robot
+from twin.shoes import shoe_mesh
 from twin.templates import project_all
 
 
@@ -78,14 +79,29 @@ def test_the_module_holds_a_stationary_tool_and_the_robot_held_shoe(program: Sho
     assert [m[3] for m in path[1:-1]] == ["z5"] * (len(r.q) - 2) and path[-1][3] == "fine"
     assert len(re.findall(r"CONST robtarget p\d+ := \[\[", text)) == len(r.q)
     assert f"speeddata vApproach := [{cell.motion.approach_speed * 1000:.1f}," in text
-    # pIn and pOut: the shoe straight out of the felt by the stand-off (cell.toml), along the felt's contact
-    # direction, not turned (the independent kinematics of the robtargets: tool . target^-1 . wobj^-1)
+    # pIn and pOut: the shoe straight out of the felt, not turned, along the radius through the contact point
+    # the contact angle chose, by the stand-off (cell.toml) or up to 3 times it, and then clear of the felt: no
+    # vertex of the shoe's mesh inside the felt's cylinder (the independent kinematics of the robtargets: tool .
+    # target^-1 . wobj^-1; the felt from cell.toml)
     flange = dict(zip(("pIn", "p0", "pOut", "plast"), _flanges(text, cell, ["pIn", "p0", "pOut", f"p{len(r.q) - 1}"]),
                       strict=True))
-    out = fk_oracle.tool_geometry("hard-brush")["contact_direction"] * fk_oracle.config()["motion"]["standoff"]
-    for a, b in (("pIn", "p0"), ("pOut", "plast")):
-        np.testing.assert_allclose(flange[a][:3, 3] - flange[b][:3, 3], out, atol=2e-6)
+    felt = fk_oracle.tool_geometry("hard-brush")
+    standoff = fk_oracle.config()["motion"]["standoff"]
+    vertices = np.asarray(shoe_mesh(cell, "oxford", 42, "left").vertices)  # the fixture's shoe
+    for a, b, k in (("pIn", "p0", 0), ("pOut", "plast", -1)):
         np.testing.assert_allclose(flange[a][:3, :3], flange[b][:3, :3], atol=1e-6)
+        out = flange[a][:3, 3] - flange[b][:3, 3]
+        radial = r.tcp[k][:3, 3] - felt["centre"]
+        radial -= np.dot(radial, felt["axis"]) * felt["axis"]
+        np.testing.assert_allclose(out / np.linalg.norm(out), radial / np.linalg.norm(radial), atol=1e-4)  # 1 um
+        assert standoff - 1e-6 <= np.linalg.norm(out) <= 3 * standoff + 1e-6
+        T_shoe = flange[a] @ cell.T_flange_shoe()
+        v = vertices @ T_shoe[:3, :3].T + T_shoe[:3, 3] - felt["centre"]
+        along = v @ felt["axis"]
+        across = np.linalg.norm(v - along[:, None] * felt["axis"], axis=1)
+        inside = (np.abs(along) <= felt["width"] / 2) & (across < felt["radius"])
+        deepest = 1e3 * float(np.max(felt["radius"] - across[inside], initial=0.0))
+        assert not inside.any(), f"{a}: {int(inside.sum())} vertices in the felt, {deepest:.1f} mm deep"
 
 
 def _flanges(text: str, cell: Cell, names: list[str]) -> list[np.ndarray]:

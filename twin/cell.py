@@ -231,6 +231,7 @@ class Motion:
     settle_s: float = 0.3
     standoff: float = 0.03  # [m] a contact path starts and ends this far back from its tool along the tool's axis
     approach_speed: float = 0.05  # [m/s] the approach onto the pressed first point, and the retract
+    transits: str = "planned"  # "planned": collision-free transits between commands; "direct": none (the robot's own)
 
 
 @dataclass(frozen=True)
@@ -498,7 +499,10 @@ def load_cell(config_dir: str | Path | None = None) -> Cell:
         settle_s=float(mo.get("settle_s", 0.3)),
         standoff=float(mo.get("standoff", 0.03)),
         approach_speed=float(mo.get("approach_speed", 0.05)),
+        transits=str(mo.get("transits", "planned")),
     )
+    if motion.transits not in ("planned", "direct"):
+        raise ConfigError(f"{where} [motion]", f"transits must be 'planned' or 'direct', got {motion.transits!r}")
     if not (0.0 < motion.standoff <= 0.2 and 0.0 < motion.approach_speed <= 0.5):
         raise ConfigError(f"{where} [motion]", "standoff must be in (0, 0.2] m and approach_speed in (0, 0.5] m/s, "
                                                f"got {motion.standoff} and {motion.approach_speed}")

@@ -25,7 +25,7 @@ from __future__ import annotations
 import gc
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +50,9 @@ CHECK_STEP_RAD = math.radians(1.0)  # a motion is checked at least every degree 
 PLAN_CHECKS = 200_000  # OMPL's budget for one try at a transit: joint vectors checked (not seconds: a loaded
 PLAN_WALL_S = 60.0  # machine would find fewer paths in the same time), and a wall-clock cap on it
 PLAN_TRIES = 3  # RRTConnect samples at random: a transit it does not find is tried again (the generator goes on)
+
+
+Validity = Callable[[np.ndarray], np.ndarray]  # (N, 6) joints -> (N,) bool: valid beyond the clearance
 
 
 class TransitError(TwinError):
@@ -121,42 +124,54 @@ class TransitPlanner:
         self.checks = 0
 
     # ------------------------------------------------------------------ validity
-    def clearances(self, Q: np.ndarray, horizon: float = CLEARANCE_M) -> np.ndarray:
+    def clearances(self, Q: np.ndarray, horizon: float = CLEARANCE_M, pairs: np.ndarray | None = None) -> np.ndarray:
         """(N,) [m] the least distance of any moving body to any standing one (or of the shoe and gripper to the
-        robot's arm) at each joint vector, or `horizon` where every body is further than that."""
+        robot's arm) at each joint vector, or `horizon` where every body is further than that.
+
+        `pairs` (indices into the model's pairs) leaves the others out: a leg onto a contact path leaves out the
+        shoe against its working tool (`CollisionModel.pairs_for`), which `CellTransits` gauges on the real mesh."""
         Q = np.atleast_2d(Q)
         self.checks += len(Q)
         poses = self.model.body_poses(self.kin.frames(Q))
-        lb = self.model.lower_bounds(poses)  # (N, P)
+        idx = np.arange(len(self.model.pairs)) if pairs is None else np.asarray(pairs, dtype=int)
+        lb = self.model.lower_bounds(poses, idx)  # (N, len(idx))
         out = np.full(len(Q), float(horizon))
         for i, k in zip(*np.nonzero(lb < horizon), strict=True):
-            d = self.model.distance(poses, int(k), int(i)).distance
+            d = self.model.distance(poses, int(idx[k]), int(i)).distance
             out[i] = min(out[i], d)
         return out
 
-    def free(self, Q: np.ndarray, margin: float = CLEARANCE_M) -> np.ndarray:
+    def free(self, Q: np.ndarray, margin: float = CLEARANCE_M, pairs: np.ndarray | None = None,
+             also: Validity | None = None) -> np.ndarray:
+        """(N,) whether each joint vector is inside the limits and `margin` clear (of `pairs`, and valid by `also`)."""
         Q = np.atleast_2d(Q)
-        inside = np.all((Q >= self.robot.lower) & (Q <= self.robot.upper), axis=1)
-        return inside & (self.clearances(Q) >= margin)
+        ok = np.all((Q >= self.robot.lower) & (Q <= self.robot.upper), axis=1)
+        ok &= self.clearances(Q, pairs=pairs) >= margin
+        if also is not None and ok.any():
+            ok[ok] &= also(Q[ok])
+        return ok
 
-    def line_free(self, a: np.ndarray, b: np.ndarray, margin: float = CLEARANCE_M) -> bool:
-        n = max(2, math.ceil(float(np.max(np.abs(b - a))) / CHECK_STEP_RAD) + 1)
-        s = np.linspace(0.0, 1.0, n)[:, None]
-        return bool(np.all(self.free(a[None, :] + s * (b - a)[None, :], margin)))
+    def line_free(self, a: np.ndarray, b: np.ndarray, margin: float = CLEARANCE_M,
+                  pairs: np.ndarray | None = None, also: Validity | None = None) -> bool:
+        return bool(np.all(self.free(line_samples(a, b), margin, pairs, also)))
 
     # ------------------------------------------------------------------ planning
-    def plan(self, source: str, target: str, q_from: np.ndarray, q_to: np.ndarray) -> Transit:
+    def plan(self, source: str, target: str, q_from: np.ndarray, q_to: np.ndarray,
+             pairs: np.ndarray | None = None, also: Validity | None = None) -> Transit:
+        """The transit from q_from to q_to; `pairs` and `also` as in `free` (every pair, nothing else: None)."""
         q_from, q_to = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
         # a taught place may lie closer to its rack than CLEARANCE_M: the transit keeps at least what its ends have
-        ends = [float(self.clearances(q, CLEARANCE_M * 2)[0]) for q in (q_from, q_to)]
+        ends = [float(self.clearances(q, CLEARANCE_M * 2, pairs)[0]) for q in (q_from, q_to)]
         for name, c in zip((source, target), ends, strict=True):
             if c <= _TOUCH_M:
                 raise TransitError(f"{name}: the robot there touches an obstacle (clearance {c * 1000:.1f} mm)")
+            if also is not None and not also(q_from[None, :] if name == source else q_to[None, :])[0]:
+                raise TransitError(f"{name}: the shoe there touches its tool")
         margin = min(CLEARANCE_M, *ends)
-        if self.line_free(q_from, q_to, margin):
+        if self.line_free(q_from, q_to, margin, pairs, also):
             waypoints, planned = np.array([q_from, q_to]), False
         else:
-            waypoints, planned = self._ompl(source, target, q_from, q_to, margin), True
+            waypoints, planned = self._ompl(source, target, q_from, q_to, margin, pairs, also), True
         return Transit(source, target, waypoints, self.timing(waypoints), planned, self.holding)
 
     def timing(self, Q: np.ndarray) -> np.ndarray:
@@ -165,7 +180,8 @@ class TransitPlanner:
         dt = np.max(np.abs(np.diff(Q, axis=0)) / (self.robot.max_speed * f), axis=1)
         return np.concatenate([[0.0], np.cumsum(dt)])
 
-    def _ompl(self, source: str, target: str, q_from: np.ndarray, q_to: np.ndarray, margin: float) -> np.ndarray:
+    def _ompl(self, source: str, target: str, q_from: np.ndarray, q_to: np.ndarray, margin: float,
+              pairs: np.ndarray | None = None, also: Validity | None = None) -> np.ndarray:
         from ompl import base as ob
         from ompl import geometric as og
         from ompl import util as ou
@@ -178,7 +194,8 @@ class TransitPlanner:
             bounds.setHigh(j, float(self.robot.upper[j]))
         space.setBounds(bounds)
         setup = og.SimpleSetup(space)
-        setup.setStateValidityChecker(lambda s: bool(self.free(np.array([s[j] for j in range(6)]), margin)[0]))
+        setup.setStateValidityChecker(
+            lambda s: bool(self.free(np.array([s[j] for j in range(6)]), margin, pairs, also)[0]))
         si = setup.getSpaceInformation()
         si.setStateValidityCheckingResolution(CHECK_STEP_RAD / space.getMaximumExtent())
         planner = self
@@ -187,7 +204,7 @@ class TransitPlanner:
             def checkMotion(self, s1: object, s2: object) -> bool:  # noqa: N802 - OMPL's name
                 a = np.array([s1[j] for j in range(6)])  # type: ignore[index]
                 b = np.array([s2[j] for j in range(6)])  # type: ignore[index]
-                return planner.line_free(a, b, margin)
+                return planner.line_free(a, b, margin, pairs, also)
 
         validator = Segments(si)
         si.setMotionValidator(validator)
@@ -219,6 +236,13 @@ class TransitPlanner:
             gc.collect()  # release OMPL's objects here, not at the interpreter's exit
         out[0], out[-1] = q_from, q_to
         return out
+
+
+def line_samples(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n, 6) the straight joint line from a to b, a sample at least every `CHECK_STEP_RAD` of any joint."""
+    n = max(2, math.ceil(float(np.max(np.abs(b - a))) / CHECK_STEP_RAD) + 1)
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return a[None, :] + s * (b - a)[None, :]
 
 
 _seeded: list[int] = []

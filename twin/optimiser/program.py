@@ -225,15 +225,33 @@ class ShoeProgram:
                      for r in self.paths.values() if not r.feasible)
 
 
-def _approach(cell: Cell, robot: Robot, sol: PathSolution, targets: np.ndarray) -> Approach | None:
-    """The way onto the path and off it: the first and last targets backed off `[motion] standoff` along the tool's
-    axis (the shoe moved straight out of the tool), with the confdata of the joints nearest the path's ends; None
-    if the robot cannot reach a stand-off pose."""
-    back = np.eye(4)
-    back[2, 3] = -cell.motion.standoff  # in the tool's frame: the TCP further into the shoe's side is the shoe out
-    T_tool, T_fs = sol.task.tool.T_base_contact, cell.T_flange_shoe()
+STANDOFF_STEPS = (1.0, 1.5, 2.0, 3.0)  # the stand-off tried, in `[motion] standoff`s: the first that frees the shoe
+
+
+def _approach(cell: Cell, robot: Robot, sol: PathSolution, targets: np.ndarray,
+              surface: ShoeSurface | None = None) -> Approach | None:
+    """The way onto the path and off it: the shoe at the first and the last point moved straight out of the tool,
+    along the contact's normal there (on a roller the radius through the contact point the contact angle chose,
+    not the nominal contact's), by `[motion] standoff`, or by more (`STANDOFF_STEPS`) where the shoe's surface
+    would still lie in the tool's real surface there (a toe curled round a felt); with the confdata of the joints
+    nearest the path's ends. None if the robot cannot reach a stand-off pose."""
+    from twin.contact_depth import tool_depths, tool_surface  # here: twin.contact_depth imports this package
+
+    tool = sol.task.tool
+    T_tool, T_fs = tool.T_base_contact, cell.T_flange_shoe()
+    real = None if surface is None else tool_surface(cell, tool.name)
     ends = []
-    for X, q_near in ((targets[0] @ back, sol.q[0]), (targets[-1] @ back, sol.q[-1])):
+    for k, X0, q_near in ((0, targets[0], sol.q[0]), (-1, targets[-1], sol.q[-1])):
+        n_c = sol.tcp[k][:3, 2]  # the contact's outward normal (base frame): the shoe out of the tool along it
+        for step in STANDOFF_STEPS:
+            back = np.eye(4)  # in the tool's frame: the target moved into the shoe's side is the shoe moved out
+            back[:3, 3] = -step * cell.motion.standoff * (T_tool[:3, :3].T @ n_c)
+            X = X0 @ back
+            if real is None:
+                break
+            T_shoe = T_tool @ invert(X)
+            if float(tool_depths(surface, real, T_shoe[None])[0]) <= 0.0:  # type: ignore[arg-type]
+                break
         q = robot.ik_nearest(T_tool @ invert(X) @ invert(T_fs), q_near)
         if q is None:
             return None
@@ -243,20 +261,21 @@ def _approach(cell: Cell, robot: Robot, sol: PathSolution, targets: np.ndarray) 
 
 def _module_text(
     cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
-    carried: Load | None = None, times_s: np.ndarray | None = None,
+    carried: Load | None = None, times_s: np.ndarray | None = None, surface: ShoeSurface | None = None,
 ) -> str | None:
-    """The path's module; None if its approach cannot be reached."""
+    """The path's module; None if its approach cannot be reached (`surface`: the shoe's, for the stand-off)."""
     tool = sol.task.tool
     T_fs = cell.T_flange_shoe()
     targets = virtual_targets(sol.T_base_shoe, tool.T_base_contact)
     confs = [confdata(robot, q) for q in sol.q]
-    approach = _approach(cell, robot, sol, np.asarray(targets))
+    approach = _approach(cell, robot, sol, np.asarray(targets), surface)
     if approach is None:
         return None
     comment = (f"{step.step} {sol.task.name} with {tool.name}: shoe {key}, method {sol.method}, "
                f"{len(sol.q)} points, pressing depth {tool.depth_m * 1000:.1f} mm\n"
                "robtargets: the nominal TCP in the shoe's frame (virtual points, paper eq. 10)\n"
-               f"pIn, pOut: {cell.motion.standoff * 1000:.0f} mm out along the tool's axis, on and off at "
+               f"pIn, pOut: {cell.motion.standoff * 1000:.0f} mm (or more, till the shoe is clear) out along the "
+               f"contact's normal, on and off at "
                f"{approach.speed_mm_s:.0f} mm/s\n"
                f"each MoveL's \\V moves the contact on the shoe at {speed_mm_s:.0f} mm/s (slower where a joint "
                "or the reorientation must)")
@@ -268,7 +287,7 @@ def _module_text(
 
 def _controller_timed(
     cell: Cell, robot: Robot, name: str, sol: PathSolution, step: StepSpec, speed_mm_s: float, key: str,
-    carried: Load | None, times: np.ndarray, text: str, system: list[Any],
+    carried: Load | None, times: np.ndarray, text: str, system: list[Any], surface: ShoeSurface | None = None,
 ) -> tuple[np.ndarray, str, float]:
     """The path's times as the controller keeps them, its module, and the module's time [s] from the stand-off before
     the path to the one after it (approach, path, retract).
@@ -287,7 +306,7 @@ def _controller_timed(
     on_path = arrived[motion.path_moves()]
     dt = np.maximum(np.diff(times), np.diff(on_path))
     timed = np.concatenate([[times[0]], times[0] + np.cumsum(dt)])
-    again = _module_text(cell, robot, name, sol, step, speed_mm_s, key, carried, timed)
+    again = _module_text(cell, robot, name, sol, step, speed_mm_s, key, carried, timed, surface)
     assert again is not None  # the same approach as the first time
     return timed, again, whole + float(timed[-1] - times[-1])
 
@@ -325,8 +344,8 @@ def optimise_paths(
     side = validate_side(side)
     key = key or shoe_key(model, size, side)
     surface = mesh if mesh is not None else shoe_mesh(cell, model, size, side, mesh_path)
-    optimiser = PathOptimiser(robot, CollisionModel(cell, robot, surface), gains,
-                              ShoeSurface(surface.vertices, surface.faces))
+    felt_gauge = ShoeSurface(surface.vertices, surface.faces)  # the shoe's own surface: depths in the tools
+    optimiser = PathOptimiser(robot, CollisionModel(cell, robot, surface), gains, felt_gauge)
     seed = np.asarray(q_seed if q_seed is not None else HOME_SEED, dtype=float)
     carried = shoe_load(cell, surface) if surface.is_volume else None  # a scan with holes: no GripLoad
     results: dict[tuple[int, str], PathResult] = {}
@@ -351,13 +370,13 @@ def optimise_paths(
             times = path_times(robot, sol.q, task.points, speed / 1000.0) if sol.feasible else np.zeros(len(task))
             text, module_s, reason = None, 0.0, sol.reason
             if name is not None:
-                text = _module_text(cell, robot, name, sol, step, speed, key, carried, times)
+                text = _module_text(cell, robot, name, sol, step, speed, key, carried, times, felt_gauge)
                 if text is None:  # the stand-off out of reach: the path cannot be entered
-                    name, reason = None, (f"the approach {cell.motion.standoff * 1000:.0f} mm out along "
-                                          f"{step.tool}'s axis is out of the robot's reach")
+                    name, reason = None, (f"the approach {cell.motion.standoff * 1000:.0f} mm (or more) out along "
+                                          f"{step.tool}'s contact normal is out of the robot's reach")
                 else:
                     times, text, module_s = _controller_timed(cell, robot, name, sol, step, speed, key, carried,
-                                                              times, text, system())
+                                                              times, text, system(), felt_gauge)
                     name = module_name(key, step.index, path.name, content=text)
                     text = rename_module(text, name)
             results[(step.index, path.name)] = PathResult(

@@ -26,7 +26,10 @@ Macro commands (args):
   force and torque. `shoe` {"model", "size_eu", "side", "mesh"} names the shoe held (its mesh
   is made once and kept); without it the robot cannot know the shoe's surface and presses the
   commanded `depth_mm` (plus what the cell's idea of the felt's radius misses);
+  Without a `tool` (a transit, `plant_bridge.robot_moves`) the module's motion is played as it is:
+  no shoe needed, no contact;
 - `home` {}.
+Replies of take, put and run carry `joints`, where the robot stands after the command.
 Status: `joints` (6 floats, rad), `busy`, `holding` (shoe id or null), `tool` (the tool
 being pressed, or null), `placed` {"shoe_id", "location"}, `modules` (names).
 """
@@ -209,7 +212,7 @@ class SimRobot(SimDevice):
         self.publish("holding", shoe)
         self._grip_load(load)
         await self._move_to(p.q_approach, 0.3)
-        return {"shoe_id": shoe, "from": place}
+        return {"shoe_id": shoe, "from": place, "joints": self.q.tolist()}
 
     async def _put(self, args: dict[str, Any]) -> dict[str, Any]:
         place = self._place_name("put", args.get("target"), args.get("storage"))
@@ -241,7 +244,7 @@ class SimRobot(SimDevice):
         self._grip_load(None)  # GripLoad load0
         self.publish("placed", {"shoe_id": shoe, "location": location})
         await self._move_to(p.q_approach, 0.3)
-        return {"shoe_id": shoe, "to": place}
+        return {"shoe_id": shoe, "to": place, "joints": self.q.tolist()}
 
     def _at(self, place: str, shoe: str) -> bool:
         if place == "transfer":
@@ -333,9 +336,11 @@ class SimRobot(SimDevice):
     async def _run_module(self, args: dict[str, Any]) -> dict[str, Any]:
         name = args.get("module")
         self._load("run", name)
+        program = self.modules[str(name)][0]
+        if args.get("tool") is None:
+            return await self._run_free(str(name), program)
         if self.floor.gripper is None:
             raise self.refuse("run", "the gripper holds no shoe")
-        program = self.modules[str(name)][0]
         tool = str(args.get("tool"))
         depth = float(args.get("depth_mm", 0.0) or 0.0)
         now_r = args.get("radius_mm")
@@ -392,7 +397,24 @@ class SimRobot(SimDevice):
         return {"module": name, "points": first + len(motion.ends), "duration_s": float(times[-1]),
                 "depth_mm": round(float(np.mean(on_path)), 3), "measured": measured is not None,
                 "depth_range_mm": [round(float(on_path.min()), 3), round(float(on_path.max()), 3)],
-                "wall_s": time.monotonic() - t0, "resumed_at": first, "slowed_lines": list(motion.slowed)}
+                "wall_s": time.monotonic() - t0, "resumed_at": first, "slowed_lines": list(motion.slowed),
+                "joints": self.q.tolist()}
+
+    async def _run_free(self, name: str, program: RapidProgram) -> dict[str, Any]:
+        """A module run with no tool (a transit): its motion on the virtual controller, touching nothing."""
+        moves = sum(1 for c in main_procedure(program).calls if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ"))
+        first = min(max(int((self.resume or {}).get("point", 0)), 0), max(moves - 1, 0))
+        try:
+            motion = run_program(program, self.robot, self.q, start_move=first)
+        except RapidError as e:
+            raise self.refuse("run", f"module {name}: {e}") from None
+        self.last_motion, self.presses = motion, []
+        t0 = time.monotonic()
+        await self._follow(motion.times, motion.q,
+                           reached=lambda k, _ahead: self.note_progress({"point": first + max(int(motion.move[k]), 0)}))
+        self.record("transit", self.floor.gripper, name, float(len(motion.ends)))
+        return {"module": name, "points": first + len(motion.ends), "duration_s": float(motion.times[-1]),
+                "wall_s": time.monotonic() - t0, "resumed_at": first, "joints": self.q.tolist()}
 
     def _press(self, tool: str, depth_mm: float) -> None:
         """The floor's contact: the shoe `depth_mm` deep in `tool` (the PLC's physics hears it)."""
