@@ -89,6 +89,10 @@ class Controller:
             self.dispatcher.add(r, r.steps, self.clock.now())
             self.persist(r)
             self.state.register_shoe(ShoeInCell(r.shoe_id, r.model, r.size_eu, r.side, "line"))
+            self.moves.set_cell(self.cell)
+            self.moves.prepare_paths(self._shoe_held(r), [g[0][1] for v in r.visits for a in v.actions
+                                                          if (g := self._goal(r, a, None, ahead=True)) is not None
+                                                          and g[0][0] == "run"])
         self.wake()
 
     def restore_shoes(self, runs: list[ShoeRun]) -> None:
@@ -252,8 +256,8 @@ class Controller:
                 await self._bring_from_line(shoe)
             self.persist(shoe)
             self.moves.set_cell(self.cell)
-            await self.moves.prepare([g for a in visit.actions[shoe.action_index:]
-                                      if (g := self._goal(shoe, a, shoe.target_storage, ahead=True)) is not None])
+            self.moves.prepare([g for a in visit.actions[shoe.action_index:]
+                                if (g := self._goal(shoe, a, shoe.target_storage, ahead=True)) is not None])
             for i in range(shoe.action_index, len(visit.actions)):
                 action = visit.actions[i]
                 again = resuming and i == shoe.action_index

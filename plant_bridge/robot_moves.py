@@ -13,7 +13,7 @@ goes straight in joint space, as its macros and a path's first MoveJ do; for a c
 has its own taught transit programs).
 
 Planning runs on one thread of its own (the twin's planners are not shared between threads);
-what a visit will need is asked for when the visit starts (`prepare`), so the robot seldom waits.
+what a visit will need is planned when the visit starts (`prepare`, behind what the robot waits for).
 After a restart the robot may stand anywhere: a command the crash cut short is resumed where the
 robot is (on a path's motion, or between a place's approach and the place itself: no transit),
 and a transit from a path the controller no longer knows leaves by the nearest tool.
@@ -23,9 +23,13 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import itertools
 import logging
+import os
+import queue
+import threading
 from collections.abc import Awaitable, Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
@@ -35,6 +39,7 @@ from twin.cell import Cell
 from twin.cell_tools import tools_module
 from twin.cell_transits import SAME_Q_RAD, CellTransits, PathEnds, ShoeHeld, path_ends
 from twin.errors import TwinError
+from twin.optimiser.program import calibration_digest
 from twin.rapid import rename_module
 from twin.rapid_syntax import check_module
 from twin.robot import Robot, load_robot
@@ -48,6 +53,44 @@ MODES = ("planned", "direct")
 _ENDS_KEPT = 256  # path modules whose ends are kept
 
 
+class _Worker:
+    """One planning thread; a job the robot waits for (`NOW`) goes before the look-ahead's (`AHEAD`)."""
+
+    NOW, AHEAD = 0, 1
+
+    def __init__(self) -> None:
+        self._jobs: queue.PriorityQueue[tuple[int, int, Any]] = queue.PriorityQueue()
+        self._seq = itertools.count()
+        self._thread = threading.Thread(target=self._run, name="transits", daemon=True)
+        self._thread.start()
+
+    def submit(self, priority: int, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self._jobs.put((priority, next(self._seq), (fut, fn, args)))
+        return fut
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        self._jobs.put((-1, -1, None))
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        try:  # background work: the plant (a simulated one is a process beside it) and the service's loop first
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (AttributeError, OSError):
+            pass  # not Linux: the thread keeps the process's priority
+        while True:
+            _, _, job = self._jobs.get()
+            if job is None:
+                return
+            fut, fn, args = job
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as e:  # noqa: BLE001 - handed to whoever waits for it
+                fut.set_exception(e)
+
+
 class RobotMoves:
     """Plans and runs the transits of one cell's robot.
 
@@ -59,38 +102,47 @@ class RobotMoves:
                  busy: Callable[[], bool]) -> None:
         self.mode = str(cell.motion.transits)
         self._call, self._upload, self._joints, self._busy = call, upload, joints, busy
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="transits")
+        self._worker = _Worker()
         self._cell: Cell | None = None
         self._robot: Robot | None = None
         self._transits: CellTransits | None = None
         self._taught: TaughtPositions | None = None
         self._ends: dict[str, PathEnds] = {}
         self.q: np.ndarray | None = None  # where the robot stood after the last command (None: ask its joints)
-        self.after: tuple[str, np.ndarray] | None = None  # (tool, joints) where the last path ended
+        # ((module, text, tool), joints) of the last path, where it ended
+        self.after: tuple[tuple[str, str, str], np.ndarray] | None = None
         self.set_cell(cell)
         self.runs = 0  # transits run
         self.planning_s = 0.0  # wall time spent waiting for plans
 
     def set_cell(self, cell: Cell) -> None:
-        """The cell as calibrated now: what was planned in the one before is planned again when asked for."""
+        """The cell as calibrated now. Its tools' TCPs are the robot's now (the path modules' ends are found again);
+        the transits planned are kept where only felts wore (smaller: what was clear stays clear), else planned
+        again when asked for."""
         if cell is self._cell:
             return
+        worn = self._cell is not None and _only_worn(self._cell, cell)
         self._cell = cell
         self._robot = self._robot or load_robot(cell)
-        self._pool.submit(self._rebuild, cell)
+        self._worker.submit(_Worker.NOW, self._rebuild, cell, worn)
 
-    def _rebuild(self, cell: Cell) -> None:  # on the planning thread
+    def _rebuild(self, cell: Cell, worn: bool) -> None:  # on the planning thread
         assert self._robot is not None
-        self._taught = TaughtPositions(cell, self._robot)
-        self._transits = CellTransits(cell, self._robot, self._taught)
         self._system = [check_module(tools_module(cell))]
         self._ends.clear()
+        if worn and self._transits is not None:
+            return
+        self._taught = TaughtPositions(cell, self._robot)
+        self._transits = CellTransits(cell, self._robot, self._taught)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        """Stop planning (a plan under way is cancelled) and the planning thread."""
+        if self._transits is not None:
+            self._transits.cancel()
+        self._worker.stop()
 
     async def _in_thread(self, fn: Callable[..., Any], *args: Any) -> Any:
-        return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+        return await asyncio.wrap_future(self._worker.submit(_Worker.NOW, fn, *args))
 
     # ------------------------------------------------------------------ where things are
     def _place_q(self, place: str) -> np.ndarray:
@@ -108,25 +160,29 @@ class RobotMoves:
         return ends
 
     def _route(self, q_from: np.ndarray, goal: tuple[str, Any], shoe: ShoeHeld | None,
-               after: tuple[str, np.ndarray] | None, resuming: bool) -> Transit | None:  # on the planning thread
+               after: tuple[tuple[str, str, str], np.ndarray] | None,
+               resuming: bool) -> Transit | None:  # on the planning thread
         """The transit before one command, or None (the robot is there, or resumes the command where it stands)."""
         assert self._transits is not None and self._taught is not None
         kind, what = goal
-        entering = None
+        entering, enter_away = None, None
         if kind == "run":
             module, text, tool = what
             ends = self._path_ends(module, text)
             if resuming and ends.stands_on(q_from):
                 return None  # the path began before the crash: the robot resumes it from its point
-            q_to, entering, target = ends.entry, tool, module
+            q_to, entering, enter_away, target = ends.entry, tool, ends.away_in, module
         else:
             place = self._taught.place(what)
             if resuming and _on_segment(q_from, place.q_approach, place.q_at):
                 return None  # at the place already (a take or put cut short): its macro goes on from there
             q_to, target = place.q_approach, what
-        leaving = after[0] if after is not None and np.max(np.abs(after[1] - q_from)) <= SAME_Q_RAD else None
+        leaving, leave_away = None, None
+        if after is not None and np.max(np.abs(after[1] - q_from)) <= SAME_Q_RAD:
+            leaving, leave_away = after[0][2], self._path_ends(after[0][0], after[0][1]).away_out
         try:
-            return self._transits.route(q_from, q_to, shoe, leaving=leaving, entering=entering, target=target)
+            return self._transits.route(q_from, q_to, shoe, leaving=leaving, entering=entering, target=target,
+                                        leave_away=leave_away, enter_away=enter_away)
         except TransitError:
             if leaving is not None or self._transits.place_at(q_from, shoe) is not None:
                 raise
@@ -137,38 +193,55 @@ class RobotMoves:
         last: TransitError | None = None
         for tool in tools:
             try:
-                return self._transits.route(q_from, q_to, shoe, leaving=tool, entering=entering, target=target)
+                return self._transits.route(q_from, q_to, shoe, leaving=tool, entering=entering, target=target,
+                                            enter_away=enter_away)
             except TransitError as e:
                 last = e
         raise last or TransitError(f"no way from the robot's joints to {target}")
 
     # ------------------------------------------------------------------ the controller's calls
-    async def prepare(self, steps: list[tuple[tuple[str, Any], ShoeHeld | None]]) -> None:
-        """Plan ahead what a visit will need (its commands' goals in order, each with the shoe held then)."""
-        if self.mode != "planned":
+    def prepare(self, steps: list[tuple[tuple[str, Any], ShoeHeld | None]]) -> None:
+        """Plan ahead what a visit will need (its commands' goals in order, each with the shoe held then): one
+        look-ahead job a goal, each from where the goal before it leaves the robot; the robot's own waits first."""
+        if self.mode != "planned" or self.q is None:
             return
-        q = self.q
-        if q is None:
-            return
-        after = self.after
+        start: list[Any] = [self.q, self.after]  # where the next goal starts, as the jobs before it leave it
 
-        def ahead() -> None:
-            nonlocal q, after
-            for goal, shoe in steps:
-                try:
-                    transit = self._route(q, goal, shoe, after, False)
-                except (TwinError, ValueError) as e:
-                    log.info("planning ahead stopped at %s: %s", goal[0], e)
-                    return
-                if transit is not None:
-                    q = transit.q[-1]
+        def ahead(goal: tuple[str, Any], shoe: ShoeHeld | None) -> None:  # on the planning thread
+            q, after = start
+            if q is None:
+                return
+            try:
+                self._route(q, goal, shoe, after, False)
                 if goal[0] == "run":
                     ends = self._path_ends(goal[1][0], goal[1][1])
-                    q, after = ends.exit, (goal[1][2], ends.exit)
+                    start[:] = [ends.exit, (goal[1], ends.exit)]
                 else:
-                    after = None
+                    start[:] = [self._place_q(goal[1]), None]
+            except (TwinError, ValueError) as e:
+                log.info("planning ahead stopped at %s: %s", _goal_name(goal), e)
+                start[:] = [None, None]
 
-        self._pool.submit(ahead)
+        for goal, shoe in steps:
+            self._worker.submit(_Worker.AHEAD, ahead, goal, shoe)
+
+    def prepare_paths(self, shoe: ShoeHeld | None, paths: list[tuple[str, str, str]]) -> None:
+        """Plan ahead the ways onto and off a shoe's paths ((module, text, tool) each): what depends on the paths
+        alone, as soon as they are known (long before the robot gets there)."""
+        if self.mode != "planned":
+            return
+
+        def legs(path: tuple[str, str, str]) -> None:  # on the planning thread
+            module, text, tool = path
+            try:
+                ends = self._path_ends(module, text)
+                assert self._transits is not None
+                self._transits.legs(shoe, tool, ends)
+            except (TwinError, ValueError) as e:
+                log.info("planning ahead of %s stopped: %s", module, e)
+
+        for path in paths:
+            self._worker.submit(_Worker.AHEAD, legs, path)
 
     async def before(self, goal: tuple[str, Any], shoe: ShoeHeld | None, cmd_id: str, resuming: bool) -> None:
         """Move the robot to where the command `goal` starts: ("take"|"put", place) or ("run", (module, text,
@@ -200,7 +273,7 @@ class RobotMoves:
         """The command `goal` ran: where the robot stands now (its reply's joints, else its io)."""
         self.q = _joints(applied)
         if goal[0] == "run" and self.q is not None:
-            self.after = (str(goal[1][2]), self.q.copy())
+            self.after = (goal[1], self.q.copy())
         else:
             self.after = None
 
@@ -220,6 +293,25 @@ class RobotMoves:
         if q is None:
             raise DeviceError("robot", "transit", "the robot's joints are unknown (no joints signal yet)")
         return np.asarray(q, dtype=float)
+
+
+def _only_worn(old: Cell, new: Cell) -> bool:
+    """Whether `new` is `old` with some felts' radii smaller and nothing else changed (a photocell probe)."""
+    if set(old.tools) != set(new.tools):
+        return False
+    rolled = old
+    for name, tool in new.tools.items():
+        r_old, r_new = old.tool(name).radius_mm, tool.radius_mm
+        if tool.kind == "roller" and r_new != r_old:
+            if r_new > r_old:
+                return False
+            rolled = rolled.with_tool_radius(name, r_new)
+    return calibration_digest(rolled) == calibration_digest(new) and _layout(old) == _layout(new)
+
+
+def _layout(cell: Cell) -> str:
+    """The storages, the transfer and the gripper as text (what the transits run among besides the machines)."""
+    return repr((cell.storages, cell.transfer, cell.gripper))
 
 
 def _joints(applied: dict[str, Any]) -> np.ndarray | None:

@@ -221,6 +221,8 @@ class CellService:
             bus.event("info", f"cell {self.cell.cell_id} shutting down", code="down", source="service")
         except Exception:  # noqa: BLE001
             pass
+        if getattr(self, "controller", None) is not None:
+            self.controller.moves.close()  # its planning thread, before the interpreter goes
         if plant is not None:
             await _bounded(plant.stop(), "the simulated plant")
         if devices is not None:

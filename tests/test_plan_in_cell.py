@@ -50,8 +50,10 @@ def test_plan_text_order_sends_exactly_the_compiled_work(tmp_path: Path) -> None
     def on_cmd(sample) -> None:
         device, command = str(sample.key_expr).split("/")[-2:]
         if device in ("robot", "plc") and command not in ("upload", "probe", "home", "load"):
-            with lock:
-                seen.append(_plan_view(device, command, json.loads(sample.payload.to_bytes())["args"]))
+            args = json.loads(sample.payload.to_bytes())["args"]
+            with lock:  # a run with no tool is a transit between two commands (`plant_bridge.robot_moves`)
+                seen.append(("transit",) if command == "run" and args.get("tool") is None
+                            else _plan_view(device, command, args))
 
     sub = s.declare_subscriber(f"{PREFIX}/cmd/**", on_cmd)
     states: list[str] = []
@@ -70,8 +72,16 @@ def test_plan_text_order_sends_exactly_the_compiled_work(tmp_path: Path) -> None
         s.close()
         assert stop_service(svc) == 0, svc.log()
     with lock:
-        got = list(seen)
+        got = [a for a in seen if a != ("transit",)]
+        # every take, put and path of the robot goes after a transit to where it starts, but a take from the
+        # storage the robot has just put the shoe in (it dried while the robot waited there)
+        moves = [a for a in seen if a == ("transit",) or (a[0] == "robot" and a[1] in ("take", "put", "run"))]
     assert got == expected
+    for i, a in enumerate(moves):
+        if a == ("transit",):
+            assert i + 1 < len(moves) and moves[i + 1] != a, moves  # a transit leads to a command
+        elif i == 0 or moves[i - 1] != ("transit",):  # none needed: the robot stands where the command starts
+            assert a[1] == "take" and dict(a[2])["source"] == "storage" and moves[i - 1][1] == "put", moves
     # the set points are the plan's: roller speeds, wax, the cream dose as the cylinder's stroke
     assert ("plc", "roller_speed", (("tool", "hard-brush"), ("speed_rpm", 450))) in got
     assert ("plc", "roller_speed", (("tool", "soft-brush"), ("speed_rpm", 800))) in got

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import PREFIX, start_service, stop_service, wait_ready
+from tests.pressings import pressings
 from tests.test_service import Mes
 
 pytestmark = pytest.mark.slow
@@ -57,30 +58,8 @@ def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Pat
         assert stop_service(svc) == 0, svc.log()
 
     for plan, force in PLAN_FORCE_N.items():
-        # in the PLC's time (`ts`: the scan that sampled them; OPC UA delivers a subscription's changes item by
-        # item, not in the order they happened): the depth a force was felt at is the last one the PLC
-        # sampled up to that scan. A pressing: the scans from the depth's rise over 0.5 mm to its fall under it.
-        # Its first and last depth are the shoe entering and leaving the felt along the tool's axis (the
-        # approach and retract, 5-6 mm at 50 mm/s: ~0.1 s, within one 0.8 s scan at this time scale): the
-        # force there passes through every value up to the plan's, as it must; the path is what lies between.
-        # (A force of 0 is the drive between two passes.)
-        mine = sorted(((ts, not k.endswith("pressing_depth_mm"), k, v) for p, k, v, ts in events if p == plan))
-        runs: list[list[float]] = []
-        felt: list[tuple[float, int, int]] = []  # (force, pressing, index of its depth in the pressing)
-        depth = 0.0
-        for _, _, k, v in mine:
-            if k.endswith("pressing_depth_mm"):
-                if v > 0.5 and depth <= 0.5:
-                    runs.append([])
-                if v > 0.5:
-                    runs[-1].append(v)
-                depth = v
-            elif depth > 0.5 and v > 0.0:
-                felt.append((v, len(runs) - 1, len(runs[-1]) - 1))
-        # the path's depth is the pressing's deepest (the ramps rise to it and fall from it); a path's depth
-        # barely changes, and the PLC publishes a change only: a pressing may hold no sample but its ends
-        inside = [(f, runs[r][i]) for f, r, i in felt if 0 < i < len(runs[r]) - 1]
-        deepest = [max((f, runs[r][i]) for f, r, i in felt if r == n) for n in sorted({r for _, r, _ in felt})]
+        # paired in the PLC's time, a pressing's first and last depth (the approach and the retract) apart
+        runs, inside, deepest = pressings([(ts, k, v) for p, k, v, ts in events if p == plan])
         assert len(runs) >= PASSES and len(deepest) >= PASSES, (plan, runs)  # the felt was pressed each pass
         off = [(round(f, 2), round(d, 2)) for f, d in inside + deepest if abs(f - force) > WINDOW_N]
         assert not off, (plan, force, off[:10], len(off), len(inside), len(deepest))

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import PREFIX, REPO, get_json, raw_session, start_service, stop_service, wait_ready
+from tests.pressings import pressings
 from tests.test_service import order
 
 pytestmark = pytest.mark.slow
@@ -22,7 +23,7 @@ BRUSH_PLAN = """plan brush-toe
 end
 """
 PAIRS = 8  # enough wear for the third measurement with room to spare (with 6 it came in the last pair, or not)
-WEAR_RATE = 0.05  # mm/kJ: a shift's wear in minutes
+WEAR_RATE = 0.1  # mm/kJ: a shift's wear in minutes (a 40 N pass on the toe does about 1 kJ: 0.1 mm)
 
 
 def _fast_wear_config(tmp: Path) -> Path:
@@ -38,17 +39,18 @@ def test_roller_wear_probe_and_force(tmp_path: Path) -> None:
     cfg = _fast_wear_config(tmp_path)
     svc = start_service(tmp_path, "--config", str(cfg), time_scale=200)
     s = raw_session(connect=[svc.endpoint])
-    forces: list[float] = []
+    felt: list[tuple[float, str, float]] = []  # (ts, signal, value) of the hard brush's force and depth
     events: list[dict] = []
     lock = threading.Lock()
 
-    def on_force(sample) -> None:
-        v = json.loads(sample.payload.to_bytes())["value"]
-        if isinstance(v, (int, float)) and v > 1.0:
+    def on_felt(sample) -> None:
+        m = json.loads(sample.payload.to_bytes())
+        if isinstance(m["value"], (int, float)):
             with lock:
-                forces.append(float(v))
+                felt.append((float(m["ts"]), str(sample.key_expr).rsplit("/", 1)[-1], float(m["value"])))
 
-    subs = [s.declare_subscriber(f"{PREFIX}/io/plc/hard-brush.force_n", on_force),
+    subs = [s.declare_subscriber(f"{PREFIX}/io/plc/hard-brush.force_n", on_felt),
+            s.declare_subscriber(f"{PREFIX}/io/plc/hard-brush.pressing_depth_mm", on_felt),
             s.declare_subscriber(f"{PREFIX}/events", lambda x: events.append(json.loads(x.payload.to_bytes())))]
     try:
         wait_ready(svc, s)
@@ -75,6 +77,12 @@ def test_roller_wear_probe_and_force(tmp_path: Path) -> None:
     positions = [h["contact_position"] for h in history]
     assert positions[0] != positions[-1]
     assert any(e.get("code") == "brush-measured" for e in events)
-    assert forces, "no contact force seen"
-    # the pressing force stayed within 2 N of the plan's 40 N while the felt wore
-    assert max(abs(f - 40.0) for f in forces) <= 2.0, (min(forces), max(forces))
+    # the pressing force stayed within 2 N of the plan's 40 N while the felt wore: on the path (a pressing's
+    # samples but its first and last depth: the approach and retract ramp through every force) and at each
+    # pressing's deepest (`tests.pressings`)
+    runs, inside, deepest = pressings(felt)
+    # passes pressed (the PLC scans every 20 ms of wall time, 4 s of the plant's at this time scale: a 3 s pass
+    # may fall between two scans, so not every one of the 16 is seen)
+    assert len(deepest) >= PAIRS, (len(runs), len(deepest))
+    off = [(round(f, 2), round(d, 2)) for f, d in inside + deepest if abs(f - 40.0) > 2.0]
+    assert not off, (off[:10], len(off), len(inside), len(deepest))

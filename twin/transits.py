@@ -122,6 +122,7 @@ class TransitPlanner:
         self.holding = shoe is not None
         self.seed = seed
         self.checks = 0
+        self.cancelled = False  # set from another thread: a plan under way stops (TransitError) at its next check
 
     # ------------------------------------------------------------------ validity
     def clearances(self, Q: np.ndarray, horizon: float = CLEARANCE_M, pairs: np.ndarray | None = None) -> np.ndarray:
@@ -218,7 +219,9 @@ class TransitPlanner:
                 budget, wall = self.checks + PLAN_CHECKS, time.monotonic() + PLAN_WALL_S
                 setup.clear()
                 solved = setup.solve(ob.PlannerTerminationCondition(
-                    lambda b=budget, w=wall: self.checks > b or time.monotonic() > w))
+                    lambda b=budget, w=wall: self.cancelled or self.checks > b or time.monotonic() > w))
+                if self.cancelled:
+                    raise TransitError(f"{source} to {target}: planning cancelled")
                 if solved and setup.haveExactSolutionPath():
                     break
             else:

@@ -22,6 +22,9 @@ class Floor:
     gripper: str | None = None
     storages: dict[int, str | None] = field(default_factory=dict)
     contact: tuple[str, float] | None = None  # (tool, pressing depth mm) while the robot presses a shoe
+    # [s, the clock's elapsed time] when the robot passes the last sample its contact depth stands for: a robot
+    # that looks late (a loaded machine) holds the depth past it, the contact's work does not count past it
+    contact_until: float | None = None
     finished: list[str] = field(default_factory=list)  # shoes put back on the line
     joints: list[float] | None = None  # where the robot stands (saved when it stops)
     retained: dict = field(default_factory=dict)  # the PLC's retentive data (energy counters)

@@ -66,6 +66,8 @@ class SimPlc(SimDevice):
         self._storage_kind: dict[int, str] = {}
         self._last_coat = "cream"  # what a shoe put in a storage dries: cream or solvent
         self._last_retained = time.monotonic()
+        self._stepped = clock.elapsed()  # [s] the clock's time the physics has been stepped to
+        self._pressing: tuple[str, float] | None = None  # the contact the physics presses with now
         floor.listeners.append(self._on_floor)
         if resume:
             # the plant starts with shoes already hanging (the service restarted): they dry on from now
@@ -106,15 +108,21 @@ class SimPlc(SimDevice):
         return new
 
     # ------------------------------------------------------------------ floor
+    def _press(self, contact: tuple[str, float] | None) -> None:
+        """The physics' pressing: the shoe `contact[1]` mm deep in tool `contact[0]` (None: in none)."""
+        self._pressing = contact
+        for n in self.rollers:
+            self.physics.set_pressing(n, contact[1] if contact and contact[0] == n else 0.0)
+        for n, t in self.sponges.items():
+            depth = max(float(contact[1]), 0.0) if contact and contact[0] == n else 0.0
+            self.outputs[f"{n}.pressing_depth_mm"] = depth
+            self.outputs[f"{n}.force_n"] = t.compliance_n_per_mm * depth
+
+    # ------------------------------------------------------------------ floor
     def _on_floor(self, what: str) -> None:
         if what == "contact":
-            contact = self.floor.contact
-            for n in self.rollers:
-                self.physics.set_pressing(n, contact[1] if contact and contact[0] == n else 0.0)
-            for n, t in self.sponges.items():
-                depth = max(float(contact[1]), 0.0) if contact and contact[0] == n else 0.0
-                self.outputs[f"{n}.pressing_depth_mm"] = depth
-                self.outputs[f"{n}.force_n"] = t.compliance_n_per_mm * depth
+            self._advance()  # the physics to the moment of the change, then the new depth
+            self._press(self.floor.contact)
         elif what == "storages":
             for idx, shoe in self.floor.storages.items():
                 if shoe is None and idx in self._storage_kind:
@@ -200,19 +208,36 @@ class SimPlc(SimDevice):
     async def run(self) -> None:
         step_sim = 1.0 / float(self.cell.sim.get("io_rate_hz", 20.0))
         min_wall = 0.02
-        last = self.clock.elapsed()
         while True:
             await asyncio.sleep(max(self.clock.wall(step_sim), min_wall))
-            now = self.clock.elapsed()
-            self.physics.step(now - last)
-            signals = self.physics.signals()
-            for n in self.rollers:  # the drive's energy counter: contact work, for the wear model
-                self.contact_work_kj[n] += float(signals.get(f"{n}.contact_power_w", 0.0)) * (now - last) / 1000.0
-            self.floor.retained["contact_work_kj"] = dict(self.contact_work_kj)  # retentive: kept with the floor
-            last = now
+            self._advance()
             if time.monotonic() - self._last_retained >= RETAIN_EVERY_S:
                 self._retain()
             self._publish_changes()
+
+    def _advance(self) -> None:
+        """The physics stepped to now: at every scan, and whenever the contact changes (the felt presses exactly
+        while the robot does, not from the scan before). A contact presses until the robot passes the last
+        sample its depth stands for (`Floor.contact_until`): a robot that looks late (a loaded machine) holds
+        the depth longer than it presses, and the felt does not wear for it."""
+        now = self.clock.elapsed()
+        last, dt = self._stepped, now - self._stepped
+        if dt <= 0.0:
+            return
+        until = self.floor.contact_until
+        pressed = dt if until is None or self._pressing is None else min(max(until - last, 0.0), dt)
+        if pressed < dt:
+            if pressed > 0.0:
+                self.physics.step(pressed)
+            self._press(None)  # until the robot's next window (its `changed("contact")`)
+            self.physics.step(dt - pressed)
+        else:
+            self.physics.step(dt)
+        signals = self.physics.signals()
+        for n in self.rollers:  # the drive's energy counter: contact work, for the wear model
+            self.contact_work_kj[n] += float(signals.get(f"{n}.contact_power_w", 0.0)) * pressed / 1000.0
+        self.floor.retained["contact_work_kj"] = dict(self.contact_work_kj)  # retentive: kept with the floor
+        self._stepped = now
 
     def _retain(self) -> None:
         """Keep what the plant's physics keeps across a restart (felt, wax, cream, drying) with the floor."""

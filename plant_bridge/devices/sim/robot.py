@@ -92,6 +92,7 @@ class SimRobot(SimDevice):
         self.max_wall_rate_hz = 60.0
         self.fraction = cell.motion.transfer_speed_fraction
         self._gauges: dict[tuple[str, float, str, str | None], ContactGauge] = {}  # by shoe, latest last
+        self._until: float | None = None  # the plant's time at the last sample of the window `_follow` plays
 
     async def run(self) -> None:
         self.publish("joints", self.q.tolist())
@@ -130,7 +131,9 @@ class SimRobot(SimDevice):
                 if i != last:
                     last = i
                     ahead = t + period_wall * self.clock.time_scale
-                    reached(i, min(int(np.searchsorted(times, ahead, side="right")), len(times) - 1))
+                    j = min(int(np.searchsorted(times, ahead, side="right")), len(times) - 1)
+                    self._until = t_start + float(times[j])  # the plant's time at the window's last sample
+                    reached(i, j)
             await asyncio.sleep(min(period_wall, self.clock.wall(T - t)))
         self.q = Q[-1].copy()
         self.floor.joints = self.q.tolist()
@@ -419,7 +422,9 @@ class SimRobot(SimDevice):
     def _press(self, tool: str, depth_mm: float) -> None:
         """The floor's contact: the shoe `depth_mm` deep in `tool` (the PLC's physics hears it)."""
         now = self.floor.contact
-        if now is None or now[0] != tool or abs(now[1] - depth_mm) >= _CONTACT_STEP_MM:
+        later = self._until != self.floor.contact_until  # a new window: the PLC presses again (it may have let go)
+        self.floor.contact_until = self._until
+        if now is None or now[0] != tool or abs(now[1] - depth_mm) >= _CONTACT_STEP_MM or later:
             self.floor.contact = (tool, depth_mm)
             self.floor.changed("contact")
 
