@@ -18,8 +18,9 @@ mesh, the convex hull, the fcl objects and the surface samples, is timed apart),
 travel and minimum manipulability (over the paths every method finds feasible, so the
 figures compare like with like), the feasible paths, and the joint travel of the toe paths
 on the felt rollers with the variable TCP as a fraction of the fixed TCP's. `--dense N` also
-times the size-42 toe on the hard felt resampled to N points (the aim: 300 points in under
-50 ms).
+times the size-42 toe resampled to N points on each tool (the hard and the soft felt, the
+sponge, the spray gun; the paper's method, obstacle and felt-depth terms on; the aim: 300
+points in under 50 ms of CPU each, which `--check` holds).
 
 Then the feasibility grid: every plan of the library (`config/plans/`) on every shoe model
 of the cell, at each of `--grid-sizes` and `--grid-sides`, by each of `--grid-methods`, each

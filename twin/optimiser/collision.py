@@ -13,6 +13,7 @@ need fcl at all. PyBullet replays the real meshes afterwards (`twin.optimiser.ve
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import fcl
@@ -37,25 +38,34 @@ __all__ = [
 ]
 
 
-class DistanceMemory:
-    """Exact distances measured earlier on one path, to skip fcl where the bodies barely moved.
+def _squares(d: np.ndarray) -> np.ndarray:
+    """(...) the squared lengths of vectors d (..., 3), overwriting d (by components: a sum over a last axis of
+    three is slow)."""
+    d *= d
+    return d[..., 0] + d[..., 1] + d[..., 2]
 
-    For a rigid body every point moves at most |dc| + r theta (its cover sphere's centre
-    displacement and the rotation angle times the sphere's radius), so a distance known
-    at the previous pose, less that displacement, is still a lower bound.
+
+class DistanceMemory:
+    """Lower bounds of the distances on one path, kept from one evaluation to the next to skip work.
+
+    For a rigid body every point moves at most |dc| + r theta (its cover spheres' largest
+    centre displacement and the rotation angle times their largest radius), so a lower bound
+    of a pair's distance known at the previous poses (a sphere bound, or fcl's exact distance),
+    less how far both bodies moved since, is still a lower bound. Only where that falls under
+    the distance asked for are the cover spheres measured again, and fcl only where those do.
     """
 
     def __init__(self) -> None:
-        self.groups: dict[int, _MoverMemory] = {}  # by moving body: its pairs with static bodies
+        self.state: _Snapshot | None = None
 
 
 @dataclass
-class _MoverMemory:
-    """One moving body's memory against its static partners, a row a pair: (K, N) distances (NaN: not
-    measured), (K, N, S, 3) its cover spheres' centres and (K, N, 3, 3) its rotation when each was measured."""
+class _Snapshot:
+    """The bounds of one evaluation: `known` (P, N) below each pair's distance at each point, at the moving
+    bodies' cover spheres' centres (B, N, S, 3) and rotations (B, N, 3, 3) of then."""
 
-    pairs: np.ndarray  # (K,)
-    distance: np.ndarray
+    pairs: np.ndarray  # (P,)
+    known: np.ndarray
     centres: np.ndarray
     rotation: np.ndarray
 
@@ -87,6 +97,7 @@ class BodyPoses:
         self._bodies = bodies
         self._centres: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._rt: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._stacked: tuple[np.ndarray, np.ndarray] | None = None  # `CollisionModel.stacked_covers`
         self.n = next(P.shape[0] for P in T if P is not None)
 
     def rotations_translations(self, body: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,6 +178,12 @@ class CollisionModel:
         self.pairs = self._pairs()
         self._pair_bodies = [(int(a), int(b)) for a, b in self.pairs]  # python ints: the exact search's inner loop
         self._moves = [b.chain > 0 and k < self.n_moving for k, b in enumerate(self.bodies)]
+        # every moving body's cover spheres padded to the most any has (its last one repeated: a least bound over
+        # them is the same), so the bounds of many pairs go through one pass
+        most = max(len(b.spheres) for b in moving)
+        pad = np.stack([b.spheres[np.minimum(np.arange(most), len(b.spheres) - 1)] for b in moving])
+        self._cover_local, self._cover_r = np.ascontiguousarray(pad[:, :, :3]), pad[:, :, 3]
+        self._cover_rmax = pad[:, :, 3].max(axis=1)
         self._req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._joint_ids = [robot.model.getJointId(n) for n in robot.joint_names]
         self._q_idx = [robot.model.joints[j].idx_q for j in self._joint_ids]
@@ -322,6 +339,56 @@ class CollisionModel:
         pa, pb = res.nearest_points
         return Contact(pair, i, d, pa, pb)
 
+    def stacked_covers(self, poses: BodyPoses) -> tuple[np.ndarray, np.ndarray]:
+        """(B, N, S, 3) the moving bodies' padded cover spheres' centres and (B, N, 3, 3) their rotations."""
+        if poses._stacked is None:
+            T = np.stack(poses.T[: self.n_moving])  # (B, N, 4, 4)
+            R = T[:, :, :3, :3]
+            c = np.empty((*T.shape[:2], self._cover_local.shape[1], 3))
+            loc = self._cover_local[:, None]  # (B, 1, S, 3)
+            for k in range(3):  # R @ centre + t by components (batched 3x3 products are slower)
+                o = R[:, :, k, 0, None] * loc[..., 0]
+                o += R[:, :, k, 1, None] * loc[..., 1]
+                o += R[:, :, k, 2, None] * loc[..., 2]
+                o += T[:, :, k, 3, None]
+                c[..., k] = o
+            poses._stacked = (c, R)
+        return poses._stacked
+
+    def entry_bounds(self, poses: BodyPoses, pairs: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(E,) lower bounds of pair `pairs[e]`'s distance at point `points[e]` (the sphere covers, as
+        `lower_bounds`), for scattered entries in one pass."""
+        out = np.empty(len(pairs))
+        if len(pairs) == 0:
+            return out
+        c, _ = self.stacked_covers(poses)
+        a, b = self.pairs[pairs, 0], self.pairs[pairs, 1]
+        static = b >= self.n_moving
+        if static.any():
+            k = b[static] - self.n_moving
+            ca = c[a[static], points[static]]  # (E, S, 3)
+            local = np.matmul(ca - self._static_p[k][:, None], self._static_R[k])  # R^T (x - p), row vectors
+            half = self._static_half[k][:, None]
+            box = np.sqrt(np.sum(np.maximum(np.abs(local) - half, 0.0) ** 2, axis=2))
+            radial = np.maximum(np.hypot(local[..., 0], local[..., 1]) - half[..., 0], 0.0)
+            cyl = np.hypot(radial, np.maximum(np.abs(local[..., 2]) - half[..., 1], 0.0))
+            dist = np.where(self._static_box[k][:, None], box, cyl) - self._cover_r[a[static]]
+            out[static] = dist.min(axis=1)
+        if not static.all():
+            m = ~static
+            ca, cb = c[a[m], points[m]], c[b[m], points[m]]  # (E, S, 3)
+            d = np.linalg.norm(ca[:, :, None] - cb[:, None], axis=3)
+            d -= self._cover_r[a[m]][:, :, None] + self._cover_r[b[m]][:, None, :]
+            out[m] = d.reshape(len(d), -1).min(axis=1)
+        return out
+
+    def _moved(self, poses: BodyPoses, snap: _Snapshot) -> np.ndarray:
+        """(B, N) how far any point of each moving body can have moved since `snap` (|dc| + r theta)."""
+        c, R = self.stacked_covers(poses)
+        dc = np.sqrt(_squares(c - snap.centres).max(axis=2))
+        cos = (np.einsum("bnij,bnij->bn", R, snap.rotation) - 1.0) / 2.0
+        return dc + self._cover_rmax[:, None] * np.arccos(np.clip(cos, -1.0, 1.0))
+
     def contacts_within(
         self,
         poses: BodyPoses,
@@ -333,69 +400,63 @@ class CollisionModel:
 
         Paper eq. 4 takes, for each body, the point closest to an obstacle. Branch and bound:
         a body's pairs are measured exactly (fcl) in the order of their lower bounds (the
-        sphere covers, and distances in `memory` less how far the body moved since) until
-        a bound exceeds the nearest distance found or `within`.
+        sphere covers, and the bounds in `memory` less how far the bodies moved since)
+        until a bound exceeds the nearest distance found or `within`. The bounds only
+        decide what fcl measures: the contacts are the exact nearest ones, memory or not.
         """
         pairs = np.asarray(pairs, dtype=int)
         if len(pairs) == 0:
             return []
-        lb = self.lower_bounds(poses, pairs)
-        static = self.pairs[pairs, 1] >= self.n_moving
-        movers = self.pairs[pairs, 0]
-        row: dict[int, tuple[_MoverMemory, int]] = {}  # a static column's memory and its row there
-        if memory is not None:
-            for a in np.unique(movers[static]):
-                cols = np.flatnonzero(static & (movers == a))
-                keys = pairs[cols]
-                c, r = poses.centres(int(a))
-                P = poses[int(a)]
-                assert P is not None
-                mem = memory.groups.get(int(a))
-                if mem is None or not np.array_equal(mem.pairs, keys) or mem.distance.shape[1] != len(c):
-                    mem = memory.groups[int(a)] = _MoverMemory(
-                        keys.copy(), np.full((len(keys), len(c)), np.nan),
-                        np.repeat(c[None], len(keys), axis=0), np.repeat(P[None, :, :3, :3], len(keys), axis=0))
-                else:
-                    dc = np.linalg.norm(c[None] - mem.centres, axis=3).max(axis=2)  # (K, N)
-                    cos = (np.einsum("nij,knij->kn", P[:, :3, :3], mem.rotation) - 1.0) / 2.0
-                    moved = dc + float(r.max()) * np.arccos(np.clip(cos, -1.0, 1.0))
-                    known = mem.distance - moved
-                    lb[:, cols] = np.maximum(lb[:, cols], np.where(np.isnan(known), -np.inf, known).T)
-                for j, col in enumerate(cols):
-                    row[int(col)] = (mem, j)
+        n = poses.n
+        a_all, b_all = self.pairs[pairs, 0], self.pairs[pairs, 1]
+        snap = memory.state if memory is not None else None
+        if snap is not None and (snap.known.shape[1] != n or not np.array_equal(snap.pairs, pairs)):
+            snap = None
+        if snap is None:
+            lb = self.lower_bounds(poses, pairs).T  # (P, N)
+        else:
+            moved = self._moved(poses, snap)
+            lb = snap.known - moved[a_all]
+            moving_b = b_all < self.n_moving
+            if moving_b.any():
+                lb[moving_b] -= moved[b_all[moving_b]]
+            col, pt = np.nonzero(lb < within)  # the cover spheres again where the bound fell under `within`
+            if len(col):
+                lb[col, pt] = np.maximum(lb[col, pt], self.entry_bounds(poses, pairs[col], pt))
+        col, pt = np.nonzero(lb < within)
         out: list[Contact] = []
-        for a in np.unique(movers):
-            cols = np.flatnonzero(movers == a)
-            sub = lb[:, cols]
-            rows = np.flatnonzero(sub.min(axis=1) < within)
-            if len(rows) == 0:
-                continue
-            order = np.argsort(sub[rows], axis=1)
-            bounds = np.take_along_axis(sub[rows], order, axis=1).tolist()
-            keys = pairs[cols[order]].tolist()
-            measured: list[tuple[int, int, float]] = []  # (column, point, distance) for the memory
-            for i, bi, ki, oi in zip(rows.tolist(), bounds, keys, cols[order].tolist(), strict=True):
+        m_col: list[int] = []
+        m_pt: list[int] = []
+        m_d: list[float] = []
+        if len(col):
+            bound = lb[col, pt]
+            mover = a_all[col]
+            order = np.lexsort((bound, pt, mover))  # by body, point, then bound
+            col, pt, bound, mover = col[order], pt[order], bound[order], mover[order]
+            group = np.flatnonzero(np.diff(mover * (n + 1) + pt)) + 1
+            starts = np.concatenate([[0], group]).tolist()
+            ends = np.concatenate([group, [len(col)]]).tolist()
+            cl, pl, bl, kl = col.tolist(), pt.tolist(), bound.tolist(), pairs[col].tolist()
+            for lo, hi in zip(starts, ends, strict=True):
                 best: Contact | None = None
                 limit = within
-                for bound, k, col in zip(bi, ki, oi, strict=True):
-                    if bound >= limit:
+                i = pl[lo]
+                for e in range(lo, hi):
+                    if bl[e] >= limit:
                         break
-                    cn = self.distance(poses, k, i)
-                    measured.append((col, i, cn.distance))
+                    cn = self.distance(poses, kl[e], i)
+                    m_col.append(cl[e])
+                    m_pt.append(i)
+                    m_d.append(cn.distance)
                     if cn.distance < limit:
                         best, limit = cn, cn.distance
                 if best is not None:
                     out.append(best)
-            if row and measured:
-                c_all = poses.centres(int(a))[0]
-                P = poses[int(a)]
-                assert P is not None
-                for col, i, d in measured:
-                    if col in row:
-                        mem, j = row[col]
-                        mem.distance[j, i] = d
-                        mem.centres[j, i] = c_all[i]
-                        mem.rotation[j, i] = P[i, :3, :3]
+        if memory is not None:
+            if m_col:
+                lb[m_col, m_pt] = m_d
+            c, R = self.stacked_covers(poses)
+            memory.state = _Snapshot(pairs.copy(), lb, c, R)
         return out
 
     def gradients(self, frames: ChainFrames, contacts: list[Contact]) -> np.ndarray:
@@ -420,6 +481,17 @@ class CollisionModel:
             out += sign * g
         return out
 
+    def steps_moved(self, poses: BodyPoses) -> np.ndarray:
+        """(B, N) how far any point of each moving body can lie from where it was at the previous point of the path
+        (|dc| + r theta, as `DistanceMemory`; 0 at the first point)."""
+        c, R = self.stacked_covers(poses)
+        out = np.zeros(c.shape[:2])
+        if c.shape[1] > 1:
+            dc = np.sqrt(_squares(c[:, 1:] - c[:, :-1]).max(axis=2))
+            cos = (np.einsum("bnij,bnij->bn", R[:, 1:], R[:, :-1]) - 1.0) / 2.0
+            out[:, 1:] = dc + self._cover_rmax[:, None] * np.arccos(np.clip(cos, -1.0, 1.0))
+        return out
+
     def clearance(
         self, poses: BodyPoses, pairs: np.ndarray, floor: float = 0.0
     ) -> tuple[Contact | None, list[Contact]]:
@@ -427,27 +499,53 @@ class CollisionModel:
 
         Branch and bound: pairs in order of their swept-box bounds, points of a pair in
         order of their sphere bounds, until a bound exceeds both the best distance found
-        and `floor`. None when nothing can be measured (no pairs).
+        and `floor`. A distance measured at one point bounds it at the others too, less
+        how far the bodies can have moved in between (the sum of their steps along the
+        path, `steps_moved`): the points that bound keeps above the limit are not measured
+        again. None when nothing can be measured (no pairs).
         """
         pairs = np.asarray(pairs, dtype=int)
         bounds = self.pair_bounds(poses, pairs)
         best: Contact | None = None
         close: list[Contact] = []
-        for j in np.argsort(bounds):
-            k = pairs[j]
+        order = np.argsort(bounds).tolist()
+        if not order:
+            return best, close
+        steps = self.steps_moved(poses)
+        along: dict[int, list[float]] = {}  # a body's steps summed along the path
+        lbs: dict[int, np.ndarray] = {}  # the sphere bounds (N,) of the pairs, by position in `order`
+        for col, j in enumerate(order):
+            k = int(pairs[j])
             limit = max(best.distance if best is not None else np.inf, floor)
             if bounds[j] >= limit:
                 break
-            lb = self.lower_bounds(poses, np.array([k]))[:, 0]
-            for i in np.argsort(lb):
+            if col not in lbs:  # this pair and the others the limit leaves, at once (the limit only falls)
+                more = [p for p in range(col, len(order)) if bounds[order[p]] < limit] if col else [col]
+                for p, v in zip(more, self.lower_bounds(poses, pairs[[order[p] for p in more]]).T, strict=True):
+                    lbs[p] = v
+            a, b = self._pair_bodies[k]
+            for body in (a, b):
+                if body < self.n_moving and body not in along:
+                    along[body] = np.cumsum(steps[body]).tolist()
+            moved = (np.asarray(along[a]) + (np.asarray(along[b]) if b < self.n_moving else 0.0)).tolist()
+            lb = lbs[col]
+            skip = bytearray(len(lb))
+            for i in np.argsort(lb).tolist():
                 limit = max(best.distance if best is not None else np.inf, floor)
                 if lb[i] >= limit:
                     break
-                c = self.distance(poses, int(k), int(i))
+                if skip[i]:
+                    continue  # a neighbour's distance, less the way in between, bounds it above the limit
+                c = self.distance(poses, k, i)
                 if best is None or c.distance < best.distance:
                     best = c
                 if c.distance < floor:
                     close.append(c)
+                reach = c.distance - max(best.distance, floor)
+                if reach > 0.0:  # the points within `reach` of moving from here stay beyond the limit
+                    lo = bisect.bisect_left(moved, moved[i] - reach)
+                    hi = bisect.bisect_right(moved, moved[i] + reach)
+                    skip[lo:hi] = b"\x01" * (hi - lo)
         return best, close
 
     # ------------------------------------------------------------------ gradients (eq. 4, 9)

@@ -67,7 +67,7 @@ class DepthTerm:
             reach = float(np.hypot(self.half + 0.01, np.sqrt(max(2.0 * self.radius * depth, 0.0)) + 0.01))
         pairs = tree.sparse_distance_matrix(cKDTree(task.points[self.points]), reach, output_type="ndarray")
         flat, row = pairs["i"].astype(int), pairs["j"].astype(int)
-        keep = self._in_front(task, self.points, row, flat)
+        keep = self._in_front(task, self.points, row, flat, pairs["v"])
         flat, row = flat[keep], row[keep]
         order = np.lexsort((flat, row))  # by path point, then vertex (as query_ball_point sorts)
         flat, row = flat[order], row[order]
@@ -81,8 +81,10 @@ class DepthTerm:
         self._p = self.vertices[self.index]  # (P, K, 3) the candidates, shoe frame
         self._p2 = np.einsum("pkc,pkc->pk", self._p, self._p)
 
-    def _in_front(self, task: PathTask, at_points: np.ndarray, row: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(M,) whether vertex idx[m] can lie deeper in the tool than allowed at path point at_points[row[m]].
+    def _in_front(self, task: PathTask, at_points: np.ndarray, row: np.ndarray, idx: np.ndarray,
+                  distance: np.ndarray) -> np.ndarray:
+        """(M,) whether vertex idx[m] (`distance[m]` from it) can lie deeper in the tool than allowed at path point
+        at_points[row[m]].
 
         Both the felt's axis and the sponge's face lie beyond the target along the tool's z, which
         keeps within the step's tolerance of the template's direction n: a vertex lies deeper than
@@ -93,8 +95,7 @@ class DepthTerm:
         # rel = vertex - point, by matrix products over the few path points (gathers of (M, 3) rows are slow)
         P, N, V = task.points[at_points], task.normals[at_points], self.vertices
         h = (V @ N.T)[idx, row] - np.einsum("pc,pc->p", P, N)[row]
-        rel2 = np.einsum("vc,vc->v", V, V)[idx] - 2.0 * (V @ P.T)[idx, row] + np.einsum("pc,pc->p", P, P)[row]
-        rho = np.sqrt(np.maximum(rel2 - h**2, 0.0))
+        rho = np.sqrt(np.maximum(distance**2 - h**2, 0.0))
         tol = min(float(task.tolerance_rad), np.pi / 2)
         return h * np.cos(tol) + rho * np.sin(tol) > -_FRONT_SLACK_M
 

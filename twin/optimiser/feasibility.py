@@ -185,7 +185,7 @@ def evaluate_path(
                                           f"{ang[i]:.2f} deg off the template's axis ({allowed_deg:.2f} allowed)"))
     min_clear, nearest, missing, close_pts = np.inf, None, (), ()
     if collision is not None and len(pairs):
-        poses = collision.body_poses(st.frames)
+        poses = collision.body_poses(st.frames if st.frames is not None else BatchKinematics(robot).frames(q))
         best, close = collision.clearance(poses, pairs, floor=gains.clearance_active)
         if best is not None:
             min_clear = best.distance

@@ -1,5 +1,8 @@
 """One path, optimised: seed, resolve the redundancy, check, and say why not when it fails.
 
+A dense path's redundancy is resolved coarse to fine (`twin.optimiser.redundancy`); the check
+(`twin.optimiser.feasibility`) measures every point of it.
+
 Methods: `paper` (redundancy resolution with the variable TCP on rollers), `fixed-tcp`
 (the same without the variable TCP: a roller always touches at its nominal contact) and
 `dls` (the baseline: damped least squares along the path, fixed TCP and roll, no

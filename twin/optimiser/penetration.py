@@ -17,7 +17,9 @@ at most `sag_m` (the radial distance's curvature is 1 / distance: a triangle of 
 h^2 / (2 g) from the linear interpolation of its corners, g the distance to the axis).
 Only samples that can be deeper than `floor_m` are looked at: those within
 sqrt((radius - floor)^2 + (width / 2)^2) of the centre, found with a KD-tree, a chunk of
-neighbouring path points at once.
+neighbouring path points at once, and of those the vertices within (radius - floor) + the
+longest edge of their faces of the chunk's mean axis segment, less how far the chunk's
+segments stray from it.
 """
 
 from __future__ import annotations
@@ -64,6 +66,9 @@ class ShoeSurface:
         self.faces = np.asarray(faces, dtype=int)
         tri = self.vertices[self.faces]  # (F, 3, 3)
         self.edge_m = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)  # (F,) longest edge
+        self.vertex_edge_m = np.zeros(len(self.vertices))  # (V,) the longest edge of the faces round each vertex
+        for j in range(3):
+            np.maximum.at(self.vertex_edge_m, self.faces[:, j], self.edge_m)
         levels = np.maximum(np.ceil(self.edge_m / spacing_m).astype(int), 1)
         k_max = (levels.max(initial=1) + 1) * (levels.max(initial=1) + 2) // 2
         self.samples = np.repeat(tri[:, :1], k_max, axis=1)  # (F, K, 3), padded with the first corner
@@ -137,8 +142,18 @@ def felt_depths(surface: ShoeSurface, tool: Felt, T_base_shoe: np.ndarray, floor
     out = np.full(len(T), np.nan)
     r, half = tool.radius_m, tool.width_m / 2.0
     reach = math.hypot(max(r - floor_m, 0.0), half)  # a face farther than this holds nothing deep enough
+    keep = surface.vertex_edge_m + (max(r - floor_m, 0.0) + 1e-6)  # (V,)
     for k, c, a, idx in near_chunks(surface, tool.centre, tool.axis, T, reach):
         out[k] = 0.0
+        if len(idx) == 0:
+            continue
+        # only a vertex within (radius - floor) + the longest edge of its faces of some pose's axis segment can be
+        # deeper than the floor or the corner of a face that can (below): bounded from the chunk's mean segment,
+        # which lies within `spread` of every pose's (the distance to a segment is 1-Lipschitz in its ends)
+        mid, axis = c.mean(axis=0), a.mean(axis=0)
+        axis /= np.linalg.norm(axis)
+        spread = float(np.max(np.linalg.norm(c - mid, axis=1) + half * np.linalg.norm(a - axis, axis=1)))
+        idx = idx[_to_segment(surface.vertices[idx], mid[None], axis[None], half)[0][0] - spread <= keep[idx]]
         if len(idx) == 0:
             continue
         dist, band = _to_segment(surface.vertices[idx], c, a, half)  # (k, M)

@@ -33,10 +33,19 @@ chosen by Levenberg-Marquardt on their weighted sum, solved for the whole path a
 contradict each other the iteration stops with residuals left; the path is then
 infeasible and the report names the point, the binding constraint and the terms that
 fight (`twin.optimiser.feasibility`).
+
+A path denser than its obstacle samples (`obstacle_spacing_m`; `coarse_factor` points or
+more to each) is solved coarse to fine: the iteration first runs on those samples alone,
+each criterion weighed as on the whole path (k_motion / k between samples k points apart,
+the per-point criteria k times), then the change of the free parameters from their seed is
+interpolated to every point and `fine_iterations` refine it on the whole path. The final
+check still measures every point.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -75,6 +84,11 @@ class Gains:
     obstacle_points: int = 100  # eq. 4 is evaluated on at most this many points of a path while iterating
     obstacle_spacing_m: float = 0.004  # [m] and on points about this far apart (every k-th of a denser path)
     depth_points: int = 40  # the tool-depth criterion on at most this many (the final check measures every one)
+    # a path with this many points to each obstacle point or more is solved coarse to fine (at fewer, the coarse
+    # solve's iterations cost as much as the whole path's: its evaluations are mostly the obstacles' and the
+    # depth's, which take the same points)
+    coarse_factor: int = 10
+    fine_iterations: int = 1  # iterations on the whole path after the coarse solve
 
 
 @dataclass
@@ -85,7 +99,7 @@ class PathState:
     q: np.ndarray  # (N, 6)
     T_flange: np.ndarray  # (N, 4, 4)
     C: np.ndarray  # (N, 4, 4) contact frames used
-    frames: ChainFrames
+    frames: ChainFrames | None  # every point's joint frames; None in a trial state until `Solver.complete`
     A: np.ndarray  # (N, 6, r) null-space basis of the free parameters
     manip: np.ndarray  # (N,)
     manip_grad: np.ndarray  # (N, 6)
@@ -111,6 +125,28 @@ def within_cone(task: PathTask, s: np.ndarray) -> None:
         k = tol / r[over]
         s[over, TILT_X] *= k
         s[over, TILT_Y] *= k
+
+
+@functools.lru_cache(maxsize=64)
+def _band_layout(n: int, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where the blocks of a block-tridiagonal system (n blocks of r) go in LAPACK's upper band storage (2r rows):
+    (flat places in the band, flat places in Hd (n, r, r)) of the diagonal blocks' upper triangles, and the same
+    of the upper blocks Ho (n - 1, r, r)."""
+    u = 2 * r - 1
+    m = n * r
+    to_d, from_d, to_o, from_o = [], [], [], []
+    k = np.arange(n)
+    for i in range(r):
+        for j in range(i, r):
+            to_d.append((u - (j - i)) * m + k * r + j)
+            from_d.append(k * r * r + i * r + j)
+    k = np.arange(n - 1)
+    for i in range(r):
+        for j in range(r):
+            to_o.append((u - (r + j - i)) * m + (k + 1) * r + j)
+            from_o.append(k * r * r + i * r + j)
+    cat = lambda v: np.concatenate(v) if v else np.zeros(0, dtype=int)  # noqa: E731
+    return cat(to_d), cat(from_d), cat(to_o), cat(from_o)
 
 
 def _quadratic(Hd: np.ndarray, Ho: np.ndarray, x: np.ndarray) -> float:
@@ -140,6 +176,8 @@ class Solver:
         """(N, 6, r) A_i = J_i^-1 Xi_i, the null-space motions of the free parameters; None if J is singular."""
         if not task.free.any():
             return np.zeros((len(st.q), 6, 0))
+        if st.frames is None:
+            st.frames = self.kin.frames(st.q)
         J = self.kin.jacobian(st.q, st.frames)
         Xi = task.twists(st.s, st.T_flange, st.C)[:, :, task.free]
         try:
@@ -158,36 +196,46 @@ class Solver:
     ) -> PathState | None:
         """The state at s on one IK branch (joints next to q_near), or None if a point is out of reach.
 
-        `with_basis=False` leaves `A` empty (a trial step that may be rejected; `basis` fills it).
+        `with_basis=False` leaves `A` and the obstacles' gradients empty (a trial step that may be rejected;
+        `complete` fills them).
         """
         g = self.gains
         T_f, C = task.flange_poses(s)
         q = self.kin.ik_branch(T_f, branch, q_near)
         if np.isnan(q).any():
             return None
-        frames = self.kin.frames(q)
+        # a trial needs the joint frames only where the obstacles are measured (`complete` adds the others)
+        sampled = self.collision is not None and len(pairs) and self.obstacle_index is not None
+        frames = None if not with_basis and sampled else self.kin.frames(q)
         A = np.zeros((len(q), 6, 0))
         manip, manip_grad = self.kin.manipulability_gradient(q)
         contacts: list[Contact] = []
         grads: list[np.ndarray] = []
         if self.collision is not None and len(pairs):
             idx = self.obstacle_index if self.obstacle_index is not None else np.arange(len(q))
-            sub = frames.subset(idx)
+            sub = self.kin.frames(q[idx]) if frames is None else frames.subset(idx)
             poses = self.collision.body_poses(sub)
             found = self.collision.contacts_within(poses, pairs, g.clearance_active, self.memory)
-            grads = list(self.collision.gradients(sub, found))
-            contacts = [replace(c, point=int(idx[c.point])) for c in found]
+            contacts = [Contact(c.pair, int(idx[c.point]), c.distance, c.p_a, c.p_b) for c in found]
         depth = self.depth.measure(task, T_f @ np.linalg.inv(task.T_shoe_flange)[None]) if self.depth else None
         parts = self._cost_parts(task, s, q, manip, contacts)
         if depth is not None:
             parts["depth"] = 0.5 * g.k_depth * float(np.sum(depth.rho**2))
         st = PathState(s, q, T_f, C, frames, A, manip, manip_grad, contacts, grads, sum(parts.values()), parts, depth)
-        if with_basis:
-            basis = self.basis(task, st)
-            if basis is None:
-                return None
-            st.A = basis
+        if with_basis and not self.complete(task, st):
+            return None
         return st
+
+    def complete(self, task: PathTask, st: PathState) -> bool:
+        """Fills the basis and the obstacles' gradients of a state evaluated without them; False if J is singular."""
+        basis = self.basis(task, st)
+        if basis is None:
+            return False
+        st.A = basis
+        if self.collision is not None and st.contacts:
+            assert st.frames is not None  # `basis` filled them
+            st.contact_grads = list(self.collision.gradients(st.frames, st.contacts))
+        return True
 
     def _hard_ok(self, st: PathState) -> bool:
         """Whether the hard constraints hold where they were measured (limits, singularity, clearance)."""
@@ -243,9 +291,11 @@ class Solver:
         # joint limits (eq. 5): residual eps - d, d/dq of the distance is +1 (lower) or -1 (upper)
         lo, hi = self._limit_residuals(q)
         for res, sign in ((lo, 1.0), (hi, -1.0)):
-            w = g.k_limit * (res > 0)
-            Hd += np.einsum("nk,nki,nkj->nij", w, A, A)
-            grad += np.einsum("nk,nki->ni", -sign * g.k_limit * res, A)
+            on = np.flatnonzero((res > 0).any(axis=1))  # the points near a limit (elsewhere the terms are 0)
+            if len(on):
+                w = g.k_limit * (res[on] > 0)
+                Hd[on] += np.einsum("nk,nki,nkj->nij", w, A[on], A[on])
+                grad[on] += np.einsum("nk,nki->ni", -sign * g.k_limit * res[on], A[on])
         # manipulability (eq. 7)
         act = st.manip < g.manip_active
         if np.any(act):
@@ -283,14 +333,9 @@ class Solver:
         u = 2 * r - 1
         ab = np.zeros((u + 1, m))
         scale = np.maximum(np.einsum("nii->ni", Hd).reshape(-1), 1e-9)
-        for i in range(r):
-            for j in range(i, r):  # diagonal blocks, upper triangle
-                off = j - i
-                ab[u - off, np.arange(n) * r + j] = Hd[:, i, j]
-        for i in range(r):
-            for j in range(r):  # H[k r + i, (k + 1) r + j]
-                off = r + j - i
-                ab[u - off, (np.arange(n - 1) + 1) * r + j] = Ho[:, i, j]
+        to_d, from_d, to_o, from_o = _band_layout(n, r)
+        ab.flat[to_d] = Hd.reshape(-1)[from_d]  # diagonal blocks, upper triangle
+        ab.flat[to_o] = Ho.reshape(-1)[from_o]  # H[k r + i, (k + 1) r + j]
         ab[u] += lam * scale + 1e-9
         x = scipy.linalg.solveh_banded(ab, rhs.reshape(-1), check_finite=False)
         return x.reshape(n, r)
@@ -310,31 +355,105 @@ class Solver:
         Obstacle distances are taken on at most `obstacle_points` points spread along the
         path, about `obstacle_spacing_m` apart, and on `extra_points` (where an earlier
         check found a collision); the final check (`twin.optimiser.feasibility`) measures
-        every point.
+        every point. A path denser than that (`coarse_factor` points or more to each of
+        those) is solved coarse to fine: first on those points alone, the criteria weighed
+        as on the whole path (the joint step between them is the sum of the steps it
+        stands for: k_motion / k for k points a step; the criteria of a point stand for k
+        points: k times their weight), the free parameters then interpolated to every point
+        (their change from s0: s0's own detail between the coarse points stays) and refined by at most
+        `fine_iterations` on the whole path.
         """
         g = self.gains
         self.memory = DistanceMemory()  # distances of this path only
         n = len(task)
+        extra = np.asarray(extra_points, dtype=int)
         step = max(1, int(g.obstacle_spacing_m // task.spacing)) if task.spacing > 0.0 else 1
         m = min(g.obstacle_points, (n - 1) // step + 1)  # distances vary over the bodies' size, not the points'
+        index = None
         if m < n:
-            idx = np.round(np.linspace(0, n - 1, m)).astype(int)
-            self.obstacle_index = np.unique(np.concatenate([idx, np.asarray(extra_points, dtype=int)]))
-        else:
-            self.obstacle_index = None
+            index = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, m)).astype(int), extra]))
         shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
         pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
+        with_depth = self.surface is not None and pressed and shifts
+        if index is not None and task.free.any() and len(index) * g.coarse_factor <= n:
+            done = self._coarse_to_fine(task, s0, branch, q0, pairs, index, extra, with_depth)
+            if done is not None:
+                return done
+            self.memory = DistanceMemory()
+        self.obstacle_index = index
         depth_at = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, min(n, g.depth_points))).astype(int),
-                                            np.asarray(extra_points, dtype=int)]))
-        self.depth = (DepthTerm(task, self.surface.vertices, self.surface.tree, depth_at)
-                     if self.surface is not None and pressed and shifts else None)
+                                             extra]))
+        self.depth = DepthTerm(task, self.surface.vertices, self.surface.tree, depth_at) if with_depth else None
         st = self.evaluate(task, s0, branch, q0, pairs)
         if st is None or not task.free.any():
             return st, 0
+        st, iters, _ = self._iterate(task, st, branch, pairs, g.max_iterations)
+        return st, iters
+
+    def _coarse_to_fine(
+        self,
+        task: PathTask,
+        s0: np.ndarray,
+        branch: int,
+        q0: np.ndarray,
+        pairs: np.ndarray,
+        index: np.ndarray,
+        extra: np.ndarray,
+        with_depth: bool,
+    ) -> tuple[PathState | None, int] | None:
+        """`solve` on the points `index` first, then on every point; None where the whole path does not take the
+        coarse solution (a point between the coarse ones out of reach): then it is solved at full resolution."""
+        g = self.gains
+        n, mc = len(task), len(index)
+        k = (n - 1) / max(mc - 1, 1)  # points of the path a coarse point stands for
+        coarse = task.subset(index)
+        at = np.unique(np.concatenate([np.round(np.linspace(0, mc - 1, min(mc, g.depth_points))).astype(int),
+                                       np.searchsorted(index, extra)]))
+        fine_depth = (DepthTerm(task, self.surface.vertices, self.surface.tree, index[at])
+                      if with_depth and self.surface is not None else None)
+        if fine_depth is not None:
+            self.depth = copy.copy(fine_depth)
+            self.depth.points = at  # the same candidates, at the coarse task's points
+        else:
+            self.depth = None
+        self.obstacle_index = None  # every coarse point
+        weighed = replace(g, k_motion=g.k_motion / k, k_limit=g.k_limit * k, k_manip=g.k_manip * k,
+                          k_orientation=g.k_orientation * k)
+        self.gains = weighed
+        try:
+            st = self.evaluate(coarse, s0[index], branch, q0[index], pairs)
+            if st is None:
+                return None, 0  # a point of the path out of reach: so is the whole path
+            st, iters, lam = self._iterate(coarse, st, branch, pairs, g.max_iterations)
+        finally:
+            self.gains = g
         cols = np.flatnonzero(task.free)
-        lam, nu = 1e-3, 2.0
+        s = s0.copy()
+        where = np.arange(n)
+        for c in cols:  # the seed's own detail between the coarse points (the contact following the path's turn)
+            s[:, c] += np.interp(where, index, st.s[:, c] - s0[index, c])
+        s[:, cols] = np.clip(s[:, cols], task.lower[cols], task.upper[cols])
+        within_cone(task, s)
+        q_near = np.column_stack([np.interp(where, index, st.q[:, j]) for j in range(6)])
+        self.obstacle_index = index  # as the coarse solve measured them: its distances stay in the memory
+        self.depth = fine_depth
+        fine = self.evaluate(task, s, branch, q_near, pairs)
+        if fine is None:
+            return None
+        fine, more, _ = self._iterate(task, fine, branch, pairs, g.fine_iterations, lam)
+        return fine, iters + more
+
+    def _iterate(
+        self, task: PathTask, st: PathState, branch: int, pairs: np.ndarray, max_iterations: int,
+        lam: float = 1e-3,
+    ) -> tuple[PathState, int, float]:
+        """At most `max_iterations` Levenberg-Marquardt steps from the state st (its basis evaluated), from the
+        damping `lam`; the final state, the iterations and the damping reached."""
+        g = self.gains
+        cols = np.flatnonzero(task.free)
+        nu = 2.0
         it = 0
-        for it in range(1, g.max_iterations + 1):  # noqa: B007 - the count is returned
+        for it in range(1, max_iterations + 1):  # noqa: B007 - the count is returned
             Hd, Ho, grad = self._normal_equations(task, st)
             if float(np.abs(grad).max(initial=0.0)) < 1e-12:
                 break
@@ -355,9 +474,8 @@ class Solver:
                 dx = s1[:, cols] - st.s[:, cols]
                 trial = self.evaluate(task, s1, branch, st.q, pairs, with_basis=False)
                 predicted = -float(np.sum(grad * dx)) - 0.5 * _quadratic(Hd, Ho, dx)
-                basis = self.basis(task, trial) if trial is not None and trial.cost < st.cost else None
-                if trial is not None and basis is not None and predicted > 0.0:
-                    trial.A = basis
+                if (trial is not None and trial.cost < st.cost and predicted > 0.0
+                        and self.complete(task, trial)):
                     rho = (st.cost - trial.cost) / predicted
                     lam *= max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3)  # Nielsen's update
                     nu = 2.0
@@ -371,4 +489,4 @@ class Solver:
             st = trial
             if rel < (g.tolerance_met if self._hard_ok(st) else g.tolerance):
                 break
-        return st, it
+        return st, it, lam

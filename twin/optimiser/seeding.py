@@ -11,7 +11,7 @@ joints; the best few are solved on the whole path.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,8 +110,9 @@ def seeds(
     keep: int = 3,
     clearance: ClearanceScore | None = None,
     screen: int = 8,
-) -> list[Seed]:
-    """The best `keep` starting points, best first (an empty list: no point is reachable at all).
+) -> Iterator[Seed]:
+    """The best `keep` starting points, best first (none: no point is reachable at all); each one's joints along
+    the whole path are solved only when it is asked for (the first is usually the last).
 
     `clearance`, given the joints of K candidates on the subsample (K, n, 6), returns for
     each the points that collide (K,) and a penalty for coming close (K,); it re-ranks
@@ -138,15 +139,13 @@ def seeds(
                 bad, score, c, b, qu = head[k]
                 head[k] = (bad + int(hits[j]), score + float(pen[j]), c, b, qu)
         ranked = sorted(head, key=lambda r: (r[0], r[1])) + ranked[screen:]
-    out: list[Seed] = []
     for bad, score, c, b, qu in ranked[:keep]:
         s = params[c]
-        q = kin.ik_all(task.flange_poses(s)[0])[:, b]
+        q = kin.ik_branch(task.flange_poses(s)[0], b, np.zeros(6))  # row b of `ik_all`, that branch alone
         first = qu[0] if not np.isnan(qu[0]).any() else q[0]
         ok = ~np.isnan(q).any(axis=1)
         if ok.any():
             qo = q[ok]
             qo[0] += _TWO_PI * np.round((first - qo[0]) / _TWO_PI)
             q[ok] = np.unwrap(qo, axis=0)
-        out.append(Seed(s, b, q, bad, score))
-    return out
+        yield Seed(s, b, q, bad, score)
