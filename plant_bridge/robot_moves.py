@@ -285,13 +285,13 @@ class RobotMoves:
         """The robot's joints once it stands still (the last reply's, else its io)."""
         if self.q is not None:
             return self.q
-        for _ in range(2000):  # at most 10 s: a robot still moving (a command the service's restart left running)
-            if not self._busy():
+        for _ in range(2000):  # at most 10 s: a robot still moving (a command the service's restart left running),
+            if not self._busy() and self._joints() is not None:  # or whose joints have not been heard yet
                 break
             await asyncio.sleep(0.005)
         q = self._joints()
         if q is None:
-            raise DeviceError("robot", "transit", "the robot's joints are unknown (no joints signal yet)")
+            raise DeviceError("robot", "transit", "the robot's joints are unknown (no joints signal in 10 s)")
         return np.asarray(q, dtype=float)
 
 
