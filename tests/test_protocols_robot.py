@@ -74,7 +74,8 @@ async def _scenario() -> None:
         rig.servers.drop_robot_line(0.3)
         await rig.until(lambda: not line.link_up.is_set(), 5, "the bridge seeing the drop")
         applied = await take
-        assert applied == {"shoe_id": "S-9", "from": "transfer"}
+        assert {k: applied[k] for k in ("shoe_id", "from")} == {"shoe_id": "S-9", "from": "transfer"}
+        np.testing.assert_allclose(applied["joints"], robot.q)  # where the take left the robot
         assert robot.commands_done == done_before + 1  # carried out once
         assert rig.floor.gripper == "S-9"
         await rig.until(lambda: rig.last("robot", "holding") == "S-9", 5, "holding after the re-sync")

@@ -45,7 +45,10 @@ def test_a_suede_and_a_fabric_pair_are_finished_pressed_as_planned(tmp_path: Pat
                 events.append((current["order"], key, float(message["value"]), float(message["ts"])))
 
         sub = mes.session.declare_subscriber(f"{PREFIX}/io/plc/*", on_plc)
-        for oid, model, upper, plan in (("SUEDE-1", "ankle-boot", "suede", "suede-refresh"),
+        # the suede pair: sneakers. An ankle boot at a storage's approach (0.12 m above its hook) touches the
+        # storage (PyBullet: 2.2 mm deep at size 42; the planner's hull too): the cell's transits refuse it, so a
+        # plan that dries an ankle boot does not run in this layout (said in the issue and the README)
+        for oid, model, upper, plan in (("SUEDE-1", "sneaker", "suede", "suede-refresh"),
                                         ("FABRIC-1", "oxford", "fabric", "fabric-care")):
             current["order"] = plan
             mes.put(oid, _order(oid, model, upper, plan))

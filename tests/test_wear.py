@@ -22,8 +22,8 @@ BRUSH_PLAN = """plan brush-toe
   brush   hard    speed=500rpm  wax=filling  force=40N  paths=toe
 end
 """
-PAIRS = 8  # enough wear for the third measurement with room to spare (with 6 it came in the last pair, or not)
-WEAR_RATE = 0.1  # mm/kJ: a shift's wear in minutes (a 40 N pass on the toe does about 1 kJ: 0.1 mm)
+PAIRS = 14  # a third measurement and more (here 5, about every 0.5 mm of wear; with 8, CI once saw 2)
+WEAR_RATE = 0.07  # mm/kJ: a shift's wear in minutes (a 40 N pass on the toe does 0.25 to 1 kJ)
 
 
 def _fast_wear_config(tmp: Path) -> Path:

@@ -226,16 +226,16 @@ class SimPlc(SimDevice):
             return
         until = self.floor.contact_until
         pressed = dt if until is None or self._pressing is None else min(max(until - last, 0.0), dt)
+        power: dict[str, float] = {}
+        if pressed > 0.0:
+            self.physics.step(pressed)
+            signals = self.physics.signals()  # the power while pressed (after it, the contact's let go)
+            power = {n: float(signals.get(f"{n}.contact_power_w", 0.0)) for n in self.rollers}
         if pressed < dt:
-            if pressed > 0.0:
-                self.physics.step(pressed)
             self._press(None)  # until the robot's next window (its `changed("contact")`)
             self.physics.step(dt - pressed)
-        else:
-            self.physics.step(dt)
-        signals = self.physics.signals()
         for n in self.rollers:  # the drive's energy counter: contact work, for the wear model
-            self.contact_work_kj[n] += float(signals.get(f"{n}.contact_power_w", 0.0)) * pressed / 1000.0
+            self.contact_work_kj[n] += power.get(n, 0.0) * pressed / 1000.0
         self.floor.retained["contact_work_kj"] = dict(self.contact_work_kj)  # retentive: kept with the floor
         self._stepped = now
 
