@@ -82,7 +82,7 @@ def test_roller_wear_probe_and_force(tmp_path: Path) -> None:
     # pressing's deepest (`tests.pressings`)
     runs, inside, deepest = pressings(felt)
     # passes pressed (the PLC scans every 20 ms of wall time, 4 s of the plant's at this time scale: a 3 s pass
-    # may fall between two scans, so not every one of the 16 is seen)
+    # may fall between two scans, so not every one of the pairs' passes is seen)
     assert len(deepest) >= PAIRS, (len(runs), len(deepest))
     off = [(round(f, 2), round(d, 2)) for f, d in inside + deepest if abs(f - 40.0) > 2.0]
     assert not off, (off[:10], len(off), len(inside), len(deepest))
