@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+import time
 from typing import Any
 
 import aiohttp
@@ -59,6 +60,19 @@ class _BusStatuses:
             self.count += 1
             self.changed.notify_all()
 
+    def ready(self, publisher: zenoh.Session, timeout: float = 20.0) -> None:
+        """Until a status put on `publisher` reaches this subscriber (the sessions connected, the subscription
+        known on the other side: a loaded machine takes seconds), then forget it."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            publisher.put(f"{PREFIX}/orders/READY-PROBE/status", json.dumps({"order_id": "READY-PROBE"}).encode())
+            with self.changed:
+                if self.changed.wait_for(lambda: "READY-PROBE" in self.last, 0.1):
+                    break
+        with self.changed:
+            assert self.last.pop("READY-PROBE", None) is not None, "the MES session never heard the cell's session"
+            self.count = 0
+
     def wait_for(self, count: int, timeout: float = 5.0) -> None:
         with self.changed:
             assert self.changed.wait_for(lambda: self.count >= count, timeout), f"{self.count} of {count} statuses"
@@ -86,6 +100,7 @@ def test_the_order_table_follows_shoe_steps_and_storages_within_one_state(scene:
     bus = Bus(cell_session, Keys(PREFIX), SimClock(), "test")
     book = OrderBook(bus)
     heard = _BusStatuses(mes_session)
+    heard.ready(cell_session)
 
     # the pair's life: accepted, first into dry at 3 and 2, then (still in progress) second dry at 12 and 11
     script: list[tuple[str, Any]] = [
