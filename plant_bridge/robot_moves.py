@@ -46,10 +46,9 @@ from twin.robot import Robot, load_robot
 from twin.taught import TaughtPositions
 from twin.transits import Transit, TransitError, transit_module
 
-__all__ = ["RobotMoves", "MODES"]
+__all__ = ["RobotMoves"]
 
 log = logging.getLogger(__name__)
-MODES = ("planned", "direct")
 _ENDS_KEPT = 256  # path modules whose ends are kept
 
 
@@ -112,8 +111,6 @@ class RobotMoves:
         # ((module, text, tool), joints) of the last path, where it ended
         self.after: tuple[tuple[str, str, str], np.ndarray] | None = None
         self.set_cell(cell)
-        self.runs = 0  # transits run
-        self.planning_s = 0.0  # wall time spent waiting for plans
 
     def set_cell(self, cell: Cell) -> None:
         """The cell as calibrated now. Its tools' TCPs are the robot's now (the path modules' ends are found again);
@@ -250,14 +247,10 @@ class RobotMoves:
         if self.mode != "planned":
             return
         q = await self._where()
-        loop = asyncio.get_running_loop()
-        t0 = loop.time()
         try:
             transit = await self._in_thread(self._route, q, goal, shoe, self.after, resuming)
         except (TwinError, ValueError) as e:
             raise DeviceError("robot", "transit", f"no collision-free way to {_goal_name(goal)}: {e}") from None
-        finally:
-            self.planning_s += loop.time() - t0
         if transit is None:
             return
         text = transit_module(transit, "tr_")
@@ -265,8 +258,8 @@ class RobotMoves:
         text = rename_module(text, name)
         await self._upload(name, text)
         applied = await self._call("run", {"module": name}, f"{cmd_id}.tr.{name[3:]}")
-        self.runs += 1
-        self.q = _joints(applied) if _joints(applied) is not None else transit.q[-1].copy()
+        stood = _joints(applied)
+        self.q = stood if stood is not None else transit.q[-1].copy()
         self.after = None
 
     def done(self, goal: tuple[str, Any], applied: dict[str, Any]) -> None:

@@ -108,7 +108,6 @@ class CellTransits:
         self.taught = taught or TaughtPositions(cell, robot)
         self.seed = seed
         self._shoes: OrderedDict[ShoeHeld | None, _Shoe] = OrderedDict()
-        self.planned = 0  # transits planned between places (not taken from those kept)
 
     def _shoe(self, shoe: ShoeHeld | None) -> _Shoe:
         kept = self._shoes.pop(shoe, None)
@@ -195,7 +194,6 @@ class CellTransits:
         if named and (source, target) in kept.transits:
             return kept.transits[(source, target)]
         transit = kept.planner.plan(source, target, a, b)
-        self.planned += 1
         if named:
             kept.transits[(source, target)] = transit
         return transit
@@ -277,6 +275,5 @@ class CellTransits:
                                         self._leg_pairs(kept, tool), self._untouched(kept, tool))
         except TransitError as e:
             raise TransitError(f"{what}: {e}") from None
-        self.planned += 1
         kept.legs[key] = leg
         return leg

@@ -149,6 +149,11 @@ def _band_layout(n: int, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     return cat(to_d), cat(from_d), cat(to_o), cat(from_o)
 
 
+def _spread(n: int, count: int, extra: np.ndarray) -> np.ndarray:
+    """`count` point indices spread evenly over a path of n points, with `extra` ones, sorted and unique."""
+    return np.unique(np.concatenate([np.round(np.linspace(0, n - 1, count)).astype(int), extra]))
+
+
 def _quadratic(Hd: np.ndarray, Ho: np.ndarray, x: np.ndarray) -> float:
     """x^T H x for the block-tridiagonal H (diagonal blocks Hd, upper blocks Ho)."""
     val = float(np.einsum("ni,nij,nj->", x, Hd, x))
@@ -371,7 +376,7 @@ class Solver:
         m = min(g.obstacle_points, (n - 1) // step + 1)  # distances vary over the bodies' size, not the points'
         index = None
         if m < n:
-            index = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, m)).astype(int), extra]))
+            index = _spread(n, m, extra)
         shifts = task.free[TILT_X] or task.free[TILT_Y] or task.free[OFFSET_X] or task.free[OFFSET_Y]
         pressed = task.tool.is_roller or (task.tool.kind == "sponge" and task.tool.depth_m > 0.0)
         with_depth = self.surface is not None and pressed and shifts
@@ -381,8 +386,7 @@ class Solver:
                 return done
             self.memory = DistanceMemory()
         self.obstacle_index = index
-        depth_at = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, min(n, g.depth_points))).astype(int),
-                                             extra]))
+        depth_at = _spread(n, min(n, g.depth_points), extra)
         self.depth = DepthTerm(task, self.surface.vertices, self.surface.tree, depth_at) if with_depth else None
         st = self.evaluate(task, s0, branch, q0, pairs)
         if st is None or not task.free.any():
@@ -407,8 +411,7 @@ class Solver:
         n, mc = len(task), len(index)
         k = (n - 1) / max(mc - 1, 1)  # points of the path a coarse point stands for
         coarse = task.subset(index)
-        at = np.unique(np.concatenate([np.round(np.linspace(0, mc - 1, min(mc, g.depth_points))).astype(int),
-                                       np.searchsorted(index, extra)]))
+        at = _spread(mc, min(mc, g.depth_points), np.searchsorted(index, extra))
         fine_depth = (DepthTerm(task, self.surface.vertices, self.surface.tree, index[at])
                       if with_depth and self.surface is not None else None)
         if fine_depth is not None:

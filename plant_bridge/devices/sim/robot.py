@@ -354,12 +354,7 @@ class SimRobot(SimDevice):
             believed = float(now_r if now_r is not None else self.cell.tool(tool).radius_mm)
             depth = max(0.0, depth + self.true_radius_mm(tool) - believed)
         # a pass the power cut short goes on from the last point the controller kept, not from the start
-        moves = sum(1 for c in main_procedure(program).calls if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ"))
-        first = min(max(int((self.resume or {}).get("point", 0)), 0), max(moves - 1, 0))
-        try:  # the virtual controller's motion, with the tooldata as the system module holds it now
-            motion = run_program(program, self.robot, self.q, start_move=first)
-        except RapidError as e:
-            raise self.refuse("run", f"module {name}: {e}") from None
+        motion, first = self._motion(str(name), program)
         self.last_motion, self.presses = motion, []
         if first:
             self.record("pass-resumed", self.floor.gripper, f"{name}@{first}")
@@ -403,14 +398,20 @@ class SimRobot(SimDevice):
                 "wall_s": time.monotonic() - t0, "resumed_at": first, "slowed_lines": list(motion.slowed),
                 "joints": self.q.tolist()}
 
-    async def _run_free(self, name: str, program: RapidProgram) -> dict[str, Any]:
-        """A module run with no tool (a transit): its motion on the virtual controller, touching nothing."""
+    def _motion(self, name: str, program: RapidProgram) -> tuple[Motion, int]:
+        """The virtual controller's motion of a module from the joints now, with the tooldata as the system
+        module holds it now, and the move it starts at: a pass the power cut short goes on from the last point
+        the controller kept, not from the start."""
         moves = sum(1 for c in main_procedure(program).calls if instruction(c) in ("MoveJ", "MoveL", "MoveAbsJ"))
         first = min(max(int((self.resume or {}).get("point", 0)), 0), max(moves - 1, 0))
         try:
-            motion = run_program(program, self.robot, self.q, start_move=first)
+            return run_program(program, self.robot, self.q, start_move=first), first
         except RapidError as e:
             raise self.refuse("run", f"module {name}: {e}") from None
+
+    async def _run_free(self, name: str, program: RapidProgram) -> dict[str, Any]:
+        """A module run with no tool (a transit): its motion on the virtual controller, touching nothing."""
+        motion, first = self._motion(name, program)
         self.last_motion, self.presses = motion, []
         t0 = time.monotonic()
         await self._follow(motion.times, motion.q,
