@@ -90,6 +90,7 @@ class Mirror:
         world: TwinWorld | None,
         shoe_loader: ShoeLoader | None = None,
         heartbeat_s: float = 1.0,
+        coalesce_s: float = 0.02,
     ) -> None:
         self.bus = bus
         self.keys: Keys = bus.keys
@@ -98,6 +99,9 @@ class Mirror:
         self.world = world
         self.shoe_loader = shoe_loader
         self.heartbeat_s = heartbeat_s
+        # changes closer together than this go out in one state (its latest): at 10,000 signal changes
+        # a second the state is not encoded 10,000 times, and no change waits longer than this
+        self.coalesce_s = coalesce_s
         self.signals_applied = 0
         self.signals_refused = 0
         self._dirty = threading.Event()
@@ -247,6 +251,10 @@ class Mirror:
             now = time.monotonic()
             if not fired and now - last < self.heartbeat_s * 0.9:
                 continue
+            if fired and now - last < self.coalesce_s:
+                self._stop.wait(last + self.coalesce_s - now)  # what comes meanwhile rides along
+                self._dirty.clear()
+                now = time.monotonic()
             try:
                 assert self._pub is not None
                 self._pub.put(self.snapshot_bytes())

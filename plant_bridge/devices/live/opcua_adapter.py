@@ -25,20 +25,27 @@ import logging
 import secrets
 from typing import Any
 
-from asyncua import Client, Node, ua
+from asyncua import Client, ua
+from asyncua.common.subscription import DataChangeEvent, OverflowPolicy, StatusChangeEvent, Subscription
 
 from plant_bridge.devices.live.config import BridgeTiming, OpcUaDeviceConfig
 from plant_bridge.devices.live.link import LinkedDevice, LinkLost
 from plant_bridge.errors import DeviceError
 from plant_bridge.session import Bus
 
-__all__ = ["OpcUaAdapter", "OpcUaPlcAdapter", "OpcUaScadaAdapter", "from_ua"]
+__all__ = ["OpcUaAdapter", "OpcUaPlcAdapter", "OpcUaScadaAdapter", "from_ua", "SIGNAL_QUEUE"]
 
 log = logging.getLogger(__name__)
 logging.getLogger("asyncua").setLevel(logging.WARNING)
 
 _SERVER_STATE = ua.NodeId(ua.ObjectIds.Server_ServerStatus_State)
 _START_TIME = ua.NodeId(ua.ObjectIds.Server_ServerStatus_StartTime)
+# Values a signal's monitored item keeps between two publishes: a signal that changes faster than the
+# publishing interval loses none (the server discards the oldest only past this many).
+SIGNAL_QUEUE = 64
+# Notifications the client holds before the bridge takes them (about 10 s at 10,000 a second); past it
+# the link is dropped and made again, so that the subscription's first notification re-reads every value.
+EVENT_QUEUE = 100_000
 
 
 def from_ua(value: Any) -> Any:
@@ -69,17 +76,6 @@ def _source_time(data: Any) -> float | None:
     return (stamp if stamp.tzinfo else stamp.replace(tzinfo=dt.UTC)).timestamp()
 
 
-class _Handler:
-    def __init__(self, adapter: OpcUaAdapter) -> None:
-        self.adapter = adapter
-
-    def datachange_notification(self, node: Node, val: Any, data: Any) -> None:
-        self.adapter._on_change(node.nodeid, val, _source_time(data))
-
-    def status_change_notification(self, status: Any) -> None:
-        self.adapter._broken = f"subscription status {status}"
-
-
 class OpcUaAdapter(LinkedDevice):
     def __init__(self, bus: Bus, config: OpcUaDeviceConfig, timing: BridgeTiming) -> None:
         super().__init__(bus, timing, config.endpoint)
@@ -98,6 +94,7 @@ class OpcUaAdapter(LinkedDevice):
         self._latched: dict[str, tuple[str, dict[str, Any]]] = {}
         self._start_time: Any = None
         self._broken: str | None = None
+        self._drain_task: asyncio.Task[None] | None = None
         self._replay_due = False
         self.ns = 0
         self.signals_seen = 0
@@ -120,7 +117,10 @@ class OpcUaAdapter(LinkedDevice):
         self._ack_node = self._nid(self.config.ack)
         self._request = client.get_node(self._nid(self.config.request))
         self._by_node = {}
-        self._sub = await client.create_subscription(self.config.publishing_interval_ms, _Handler(self))
+        self._sub = await client.create_subscription(self.config.publishing_interval_ms, None,
+                                                     queue_maxsize=EVENT_QUEUE, overflow=OverflowPolicy.DISCONNECT)
+        self._sub.set_overflow_disconnect_handler(self._overflowed)
+        self._drain_task = asyncio.create_task(self._drain(self._sub), name=f"{self.name}-notifications")
         await self._sub.subscribe_data_change(client.get_node(self._ack_node), queuesize=16)
         if self.config.model_version:
             self._model_node = self._nid(self.config.model_version)
@@ -146,7 +146,7 @@ class OpcUaAdapter(LinkedDevice):
         new = [n for n in wanted if n not in self._by_node]
         self._by_node.update(wanted)
         if new:
-            await self._sub.subscribe_data_change([self.client.get_node(n) for n in new])
+            await self._sub.subscribe_data_change([self.client.get_node(n) for n in new], queuesize=SIGNAL_QUEUE)
 
     async def serve(self) -> None:
         assert self.client is not None
@@ -164,6 +164,9 @@ class OpcUaAdapter(LinkedDevice):
             await asyncio.wait_for(state.read_value(), timeout=self.timing.request_timeout_s)
 
     async def disconnect(self) -> None:
+        drain, self._drain_task = self._drain_task, None
+        if drain is not None:
+            drain.cancel()
         client, self.client = self.client, None
         if client is None:
             return
@@ -176,6 +179,19 @@ class OpcUaAdapter(LinkedDevice):
                 pass
 
     # ------------------------------------------------------------------ signals
+    async def _drain(self, sub: Subscription) -> None:
+        """Take the subscription's notifications as they come: all of one publish in one pass (the
+        iterator does not wait while its queue holds some), each put on Zenoh as it is taken."""
+        async for event in sub:
+            if isinstance(event, DataChangeEvent):
+                self._on_change(event.node.nodeid, event.value, _source_time(event.data))
+            elif isinstance(event, StatusChangeEvent):
+                self._broken = f"subscription status {event.notification.Status}"
+
+    def _overflowed(self) -> None:
+        self._broken = (f"more than {EVENT_QUEUE:,} notifications waited for the bridge; the link is made again "
+                        "and every value read afresh")
+
     def _on_change(self, nodeid: ua.NodeId, value: Any, ts: float | None = None) -> None:
         if nodeid == self._ack_node:
             self._on_ack(value)
