@@ -26,5 +26,6 @@ def open_plant(mode: str, cell: Cell, clock: SimClock, connect: list[str], state
     if mode == "sim":
         return SimPlantProcess(cell, clock, connect, state_dir, session=session, bus=bus, adopt=adopt)
     if mode == "live":
-        return PlantBridge(cell, clock, connect, load_plant_config(cell.config_dir), session=session)
+        pki = state_dir / "pki" if state_dir is not None else None  # the cell's own, as its OPC UA server's
+        return PlantBridge(cell, clock, connect, load_plant_config(cell.config_dir).with_pki(pki), session=session)
     raise ValueError(f"mode must be 'sim' or 'live', got {mode!r}")

@@ -13,9 +13,10 @@ from urllib.parse import urlparse
 from twin.errors import ConfigError
 
 __all__ = ["OpcUaDeviceConfig", "RobotLineConfig", "RobotRwsConfig", "BridgeTiming", "PlantConfig", "load_plant_config",
-           "PLANT_FILE"]
+           "PLANT_FILE", "SECURITY_MODES"]
 
 PLANT_FILE = "plant.toml"
+SECURITY_MODES = ("none", "sign", "sign-and-encrypt")
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,19 @@ class OpcUaDeviceConfig:
     signals: Mapping[str, str] = field(default_factory=dict)  # signal -> node id
     latched: tuple[str, ...] = ()
     publishing_interval_ms: float = 50.0
+    # the session's security (README, "OPC UA security"): "none", or Basic256Sha256 "sign" / "sign-and-encrypt"
+    security: str = "none"
+    user: str | None = None  # a user name for the session (None: anonymous); its password below
+    password: str = ""
+    server_certificate: Path | None = None  # the device's certificate, pinned; None: the trust list decides
+    pki: Path | None = None  # the bridge's own PKI folder (own certificate, trusted/, rejected/): <state>/pki
 
     def with_endpoint(self, endpoint: str) -> OpcUaDeviceConfig:
         return replace(self, endpoint=endpoint)
+
+    def with_pki(self, pki: Path | None) -> OpcUaDeviceConfig:
+        """This config with the bridge's PKI folder, unless plant.toml names one already."""
+        return self if self.pki is not None or pki is None else replace(self, pki=Path(pki))
 
 
 @dataclass(frozen=True)
@@ -92,6 +103,10 @@ class PlantConfig:
     timing: BridgeTiming = BridgeTiming()
     path: Path | None = None
 
+    def with_pki(self, pki: Path | None) -> PlantConfig:
+        """The bridge's PKI folder (its own certificate, trusted devices) on both OPC UA links."""
+        return replace(self, plc=self.plc.with_pki(pki), scada=self.scada.with_pki(pki))
+
 
 def _str(d: Mapping[str, Any], key: str, where: str, default: str | None = None) -> str:
     v = d.get(key, default)
@@ -107,7 +122,7 @@ def _num(d: Mapping[str, Any], key: str, where: str, default: float) -> float:
     return float(v)
 
 
-def _opcua(name: str, d: Mapping[str, Any], where: str) -> OpcUaDeviceConfig:
+def _opcua(name: str, d: Mapping[str, Any], where: str, base: Path = Path(".")) -> OpcUaDeviceConfig:
     if d.get("protocol", "opcua") != "opcua":
         raise ConfigError(where, f"[{name}] protocol must be \"opcua\", got {d.get('protocol')!r}")
     endpoint = _str(d, "endpoint", where)
@@ -122,11 +137,34 @@ def _opcua(name: str, d: Mapping[str, Any], where: str) -> OpcUaDeviceConfig:
     latched = d.get("latched", [])
     if not isinstance(latched, list) or not all(isinstance(x, str) for x in latched):
         raise ConfigError(where, f"[{name}] latched must be a list of \"command\" or \"command:arg\"")
+    security = d.get("security", "none")
+    if security not in SECURITY_MODES:
+        raise ConfigError(where, f"[{name}] security must be one of {', '.join(map(repr, SECURITY_MODES))}, "
+                                 f"got {security!r}")
+    user = d.get("user")
+    if user is not None and (not isinstance(user, str) or not user):
+        raise ConfigError(where, f"[{name}] user must be a user name (leave it out for an anonymous session)")
+    if user is not None and security == "none":
+        raise ConfigError(where, f"[{name}] a user's password is not sent over an unsecured session: set "
+                                 "security = \"sign-and-encrypt\" (or \"sign\")")
+    password = os.environ.get(f"FINISHING_CELL_{name.upper()}_OPCUA_PASSWORD", d.get("password", ""))
+    if not isinstance(password, str):
+        raise ConfigError(where, f"[{name}] password must be a string")
+    paths: dict[str, Path | None] = {}
+    for key in ("server_certificate", "pki_dir"):
+        v = d.get(key, "")
+        if not isinstance(v, str):
+            raise ConfigError(where, f"[{name}] {key} must be a file path, got {v!r}")
+        paths[key] = (Path(v) if Path(v).is_absolute() else base / v) if v else None
+    cert = paths["server_certificate"]
+    if cert is not None and not cert.is_file():
+        raise ConfigError(where, f"[{name}] server_certificate {cert} is not a file")
     return OpcUaDeviceConfig(
         name=name, endpoint=endpoint, namespace=_str(d, "namespace", where), request=_str(d, "request", where),
         ack=_str(d, "ack", where), signals_folder=folder, model_version=d.get("model_version"),
         signals=dict(signals), latched=tuple(latched),
-        publishing_interval_ms=_num(d, "publishing_interval_ms", where, 50.0))
+        publishing_interval_ms=_num(d, "publishing_interval_ms", where, 50.0),
+        security=security, user=user, password=password, server_certificate=cert, pki=paths["pki_dir"])
 
 
 def _robot(d: Mapping[str, Any], where: str) -> RobotLineConfig | RobotRwsConfig:
@@ -177,5 +215,6 @@ def load_plant_config(config_dir: str | Path) -> PlantConfig:
         reconnect_min_s=_num(b, "reconnect_min_s", where, 0.1), reconnect_max_s=_num(b, "reconnect_max_s", where, 2.0),
         connect_timeout_s=_num(b, "connect_timeout_s", where, 3.0),
         request_timeout_s=_num(b, "request_timeout_s", where, 4.0))
-    return PlantConfig(plc=_opcua("plc", raw["plc"], where), scada=_opcua("scada", raw["scada"], where),
+    return PlantConfig(plc=_opcua("plc", raw["plc"], where, path.parent),
+                       scada=_opcua("scada", raw["scada"], where, path.parent),
                        robot=_robot(raw["robot"], where), timing=timing, path=path)

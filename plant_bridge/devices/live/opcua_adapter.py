@@ -23,14 +23,17 @@ import itertools
 import json
 import logging
 import secrets
+from pathlib import Path
 from typing import Any
 
 from asyncua import Client, ua
 from asyncua.common.subscription import DataChangeEvent, OverflowPolicy, StatusChangeEvent, Subscription
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
 from plant_bridge.devices.live.config import BridgeTiming, OpcUaDeviceConfig
 from plant_bridge.devices.live.link import LinkedDevice, LinkLost
 from plant_bridge.errors import DeviceError
+from plant_bridge.opcua_security import Pki, TrustListValidator, ensure_own_certificate, thumbprint
 from plant_bridge.session import Bus
 
 __all__ = ["OpcUaAdapter", "OpcUaPlcAdapter", "OpcUaScadaAdapter", "from_ua", "SIGNAL_QUEUE"]
@@ -76,6 +79,36 @@ def _source_time(data: Any) -> float | None:
     return (stamp if stamp.tzinfo else stamp.replace(tzinfo=dt.UTC)).timestamp()
 
 
+class _Pinned:
+    """The device's certificate must be the one plant.toml names (its thumbprint), nothing else."""
+
+    def __init__(self, path: Path, device: str) -> None:
+        self.path = path
+        self.device = device
+        self.want = thumbprint(path)
+
+    async def __call__(self, cert: Any, _app: Any) -> None:
+        got = thumbprint(cert)
+        if got != self.want:
+            log.warning("%s: the server's certificate %s is not the pinned %s (%s)", self.device, got, self.want,
+                        self.path)
+            raise ua.UaStatusCodeError(ua.StatusCodes.BadCertificateUntrusted)
+
+
+class _TrustList(TrustListValidator):
+    """The trust list decides; an empty one trusts nobody (the refused certificate is filed in `rejected/`)."""
+
+    def __init__(self, pki: Pki) -> None:
+        super().__init__(pki, peer="server")
+
+    async def __call__(self, cert: Any, app: Any) -> None:
+        self.pki.create()
+        if not any(p.is_file() for p in self.pki.trusted.iterdir()):
+            self.reject(cert, f"nothing in {self.pki.trusted} is trusted yet")
+            raise ua.UaStatusCodeError(ua.StatusCodes.BadCertificateUntrusted)
+        await super().__call__(cert, app)
+
+
 class OpcUaAdapter(LinkedDevice):
     def __init__(self, bus: Bus, config: OpcUaDeviceConfig, timing: BridgeTiming) -> None:
         super().__init__(bus, timing, config.endpoint)
@@ -109,6 +142,8 @@ class OpcUaAdapter(LinkedDevice):
         client = Client(self.config.endpoint, timeout=self.timing.request_timeout_s)
         client.session_timeout = 30000
         self.client = client
+        if self.config.security != "none":
+            await self._secure(client)
         await client.connect()
         self.ns = await client.get_namespace_index(self.config.namespace)
         start_time = await client.get_node(_START_TIME).read_value()
@@ -127,6 +162,25 @@ class OpcUaAdapter(LinkedDevice):
             await self._sub.subscribe_data_change(client.get_node(self._model_node))
         await self._subscribe_signals()
         self._replay_due = restarted and bool(self._latched)
+
+    async def _secure(self, client: Client) -> None:
+        """A Basic256Sha256 session: the bridge's own certificate (made once in its PKI folder), the device's
+        certificate pinned (`server_certificate`) or judged by the trust list, and the user's password."""
+        cfg = self.config
+        pki = Pki(cfg.pki or Path("cell-state") / "pki")
+        app_uri = f"urn:finishing-cell:{self.bus.keys.prefix.rsplit('/', 1)[-1]}"  # the cell's, as its server's
+        cert, key = ensure_own_certificate(pki, app_uri)
+        client.application_uri = app_uri
+        mode = ua.MessageSecurityMode.SignAndEncrypt if cfg.security == "sign-and-encrypt" \
+            else ua.MessageSecurityMode.Sign
+        pinned = cfg.server_certificate
+        client.certificate_validator = _Pinned(pinned, self.name) if pinned is not None \
+            else _TrustList(pki)
+        await client.set_security(SecurityPolicyBasic256Sha256, str(cert), str(key),
+                                  server_certificate=str(pinned) if pinned is not None else None, mode=mode)
+        if cfg.user:
+            client.set_user(cfg.user)
+            client.set_password(cfg.password)
 
     async def after_connect(self) -> None:
         if self._replay_due:

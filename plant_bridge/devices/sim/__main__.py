@@ -53,6 +53,11 @@ def plant_toml(cfg: PlantConfig, template: str) -> str:
         key = s.split("=", 1)[0].strip() if "=" in s and not s.startswith("#") else ""
         if section in ("plc", "scada") and key == "endpoint":
             line = f'endpoint = "{getattr(cfg, section).endpoint}"'
+            pinned = getattr(cfg, section).server_certificate
+            if pinned is not None:  # the simulated device's own certificate: the bridge trusts exactly it
+                line += f'\nserver_certificate = "{pinned}"'
+        elif section in ("plc", "scada") and key == "server_certificate" and getattr(cfg, section).server_certificate:
+            continue
         elif section == "robot" and key == "url" and isinstance(cfg.robot, RobotRwsConfig):
             line = f'url = "{cfg.robot.url}"'
         elif section == "robot" and key == "endpoint" and isinstance(cfg.robot, RobotLineConfig):
@@ -93,7 +98,8 @@ async def serve(args: argparse.Namespace) -> int:
     clock = parse_clock(args.clock, args.time_scale)
     journal = CommandJournal(state / JOURNAL_FILE if state is not None else None)
     servers = SimServers(cell, clock, template, floor, modules_dir=state / "sim-robot-modules" if state else None,
-                         ports=parse_ports(args.ports), journal=journal)
+                         ports=parse_ports(args.ports), journal=journal,
+                         pki_dir=state / "sim-pki" if state is not None else None)
     await servers.start()
     out = Path(args.write_config)
     if out.resolve() != src.resolve():

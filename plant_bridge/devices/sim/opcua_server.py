@@ -27,15 +27,41 @@ import asyncio
 import datetime
 import json
 import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
 from asyncua.common.callback import CallbackType, ServerItemCallback
 
 from plant_bridge.devices.sim.base import SimDevice
+from plant_bridge.opcua_security import POLICIES, OpcUaUserManager, Pki, TrustListValidator, ensure_own_certificate
 from plant_bridge.tasks import cancel_and_wait
 
-__all__ = ["OpcUaDeviceServer", "to_variant", "namespace_uri"]
+__all__ = ["OpcUaDeviceServer", "DeviceSecurity", "to_variant", "namespace_uri"]
+
+_MODES = {"sign": "Basic256Sha256_Sign", "sign-and-encrypt": "Basic256Sha256_SignAndEncrypt"}
+
+
+@dataclass(frozen=True)
+class DeviceSecurity:
+    """A simulated device that offers only a Basic256Sha256 endpoint, as a locked-down PLC does.
+
+    Its certificate is made once in `pki` (`own/`). Client certificates: any is accepted unless
+    `trust_clients` (then only those that chain to `pki/trusted/`; refused ones go to `rejected/`).
+    With `users`, a session needs one of them and its password; without, anonymous sessions (over the
+    secured channel) are allowed.
+    """
+
+    pki: Path
+    mode: str = "sign-and-encrypt"  # or "sign"
+    users: Mapping[str, str] = field(default_factory=dict)
+    trust_clients: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in _MODES:
+            raise ValueError(f"a device's security mode is one of {', '.join(_MODES)}, not {self.mode!r}")
 
 log = logging.getLogger(__name__)
 logging.getLogger("asyncua").setLevel(logging.WARNING)
@@ -63,8 +89,11 @@ def to_variant(value: Any) -> ua.Variant:
 class OpcUaDeviceServer:
     """`await start()` / `await stop()`; the device's logic runs while the server is up."""
 
-    def __init__(self, device: SimDevice, host: str, port: int, object_name: str) -> None:
+    def __init__(self, device: SimDevice, host: str, port: int, object_name: str,
+                 security: DeviceSecurity | None = None) -> None:
         self.device = device
+        self.security = security
+        self.cert_path: Path | None = None  # its certificate, when it has security
         self.host = host
         self.port = port
         self.object_name = object_name
@@ -91,7 +120,10 @@ class OpcUaDeviceServer:
         await server.init()
         server.set_endpoint(self.url)
         server.set_server_name(f"finishing-cell simulated {self.object_name}")
-        server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+        if self.security is None:
+            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+        else:
+            await self._secure(server)
         self.ns = await server.register_namespace(namespace_uri(self.name))
         objects = server.nodes.objects
         obj = await objects.add_object(self._nid(""), ua.QualifiedName(self.object_name, self.ns))
@@ -119,6 +151,24 @@ class OpcUaDeviceServer:
             asyncio.create_task(self.device.run(), name=f"sim-{self.name}"),
         ]
         log.info("simulated %s on %s", self.name, self.url)
+
+    async def _secure(self, server: Server) -> None:
+        sec = self.security
+        assert sec is not None
+        uri = namespace_uri(self.name)
+        await server.set_application_uri(uri)
+        pki = Pki(sec.pki)
+        self.cert_path, key = ensure_own_certificate(pki, uri, [self.host], common_name=f"simulated {self.name}")
+        await server.load_certificate(str(self.cert_path))
+        await server.load_private_key(str(key))
+        validator = TrustListValidator(pki, peer="client")
+        if sec.trust_clients:
+            server.set_certificate_validator(validator)  # type: ignore[arg-type]
+        server.set_security_policy([POLICIES[_MODES[sec.mode]]])
+        if sec.users:
+            server.iserver.set_user_manager(OpcUaUserManager(sec.users, validator, anonymous=False,  # type: ignore[arg-type]
+                                                             trusted_certificates_operate=False))
+            server.set_identity_tokens([ua.UserNameIdentityToken])
 
     async def stop(self) -> None:
         if self._on_signal in self.device.sinks:

@@ -149,8 +149,9 @@ class SimPlantProcess:
             self._event("info", f"the simulated plant (pid {self.adopted.pid}) outlived the last service: adopted",
                         "plant-adopted")
         assert self._config_dir is not None
-        self.bridge = PlantBridge(self.cell, self.clock, self.connect, load_plant_config(self._config_dir),
-                                  session=self.session)
+        pki = self.state_dir / "pki" if self.state_dir is not None else None  # the cell's own certificate
+        self.bridge = PlantBridge(self.cell, self.clock, self.connect,
+                                  load_plant_config(self._config_dir).with_pki(pki), session=self.session)
         await self.bridge.start()
         self._watch = asyncio.create_task(self._supervise(), name="sim-plant-supervisor")
 

@@ -19,12 +19,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from plant_bridge.clock import SimClock
-from plant_bridge.devices.live.config import PlantConfig, RobotRwsConfig
+from plant_bridge.devices.live.config import OpcUaDeviceConfig, PlantConfig, RobotRwsConfig
 from plant_bridge.devices.sim.floor import Floor
 from plant_bridge.devices.sim.ftp_server import ModuleFtpServer
 from plant_bridge.devices.sim.journal import CommandJournal
 from plant_bridge.devices.sim.line_server import RobotLineServer
-from plant_bridge.devices.sim.opcua_server import OpcUaDeviceServer
+from plant_bridge.devices.sim.opcua_server import DeviceSecurity, OpcUaDeviceServer
 from plant_bridge.devices.sim.plc import SimPlc
 from plant_bridge.devices.sim.robot import SimRobot
 from plant_bridge.devices.sim.rws_server import SimRwsServer
@@ -72,11 +72,20 @@ class SimPorts:
         return [self.plc, self.scada, self.robot_line, self.robot_ftp, self.robot_rws]
 
 
+def _pinned(cfg: OpcUaDeviceConfig, server: OpcUaDeviceServer | None) -> OpcUaDeviceConfig:
+    """The bridge's config of a simulated device, pinned to its certificate when it has one."""
+    if server is None or server.cert_path is None:
+        return cfg
+    return replace(cfg, server_certificate=server.cert_path)
+
+
 class SimServers:
     def __init__(self, cell: Cell, clock: SimClock, template: PlantConfig, floor: Floor,
                  modules_dir: Path | None = None, ports: SimPorts | None = None, host: str = "127.0.0.1",
-                 journal: CommandJournal | None = None) -> None:
+                 journal: CommandJournal | None = None, pki_dir: Path | None = None) -> None:
         self.cell = cell
+        # the simulated devices' own certificates (`<pki_dir>/<device>/own/`), when plant.toml secures their links
+        self.pki_dir = pki_dir
         self.journal = journal if journal is not None else CommandJournal()  # retentive when given a file
         self.clock = clock
         self.template = template
@@ -96,17 +105,25 @@ class SimServers:
         self.scada: SimScada | None = None
         self._faults: list[asyncio.Task[None]] = []
 
+    def _security(self, cfg: OpcUaDeviceConfig) -> DeviceSecurity | None:
+        """A device that plant.toml secures offers only that Basic256Sha256 endpoint, and wants its user."""
+        if cfg.security == "none":
+            return None
+        if self.pki_dir is None:
+            self._pki_tmp = tempfile.TemporaryDirectory(prefix="sim-pki-")
+            self.pki_dir = Path(self._pki_tmp.name)
+        pki = self.pki_dir
+        return DeviceSecurity(pki / cfg.name, mode=cfg.security,
+                              users={cfg.user: cfg.password} if cfg.user else {})
+
     def plant_config(self) -> PlantConfig:
         """`plant.toml`'s node-id maps with the endpoints of these servers."""
         t, p, h = self.template, self.ports, self.host
         robot = (t.robot.with_url(f"http://{h}:{p.robot_rws}") if isinstance(t.robot, RobotRwsConfig)
                  else t.robot.with_ports(p.robot_line, p.robot_ftp, host=h))
-        return replace(
-            t,
-            plc=t.plc.with_endpoint(f"opc.tcp://{h}:{p.plc}/plc/"),
-            scada=t.scada.with_endpoint(f"opc.tcp://{h}:{p.scada}/scada/"),
-            robot=robot,
-        )
+        return replace(t, plc=_pinned(t.plc.with_endpoint(f"opc.tcp://{h}:{p.plc}/plc/"), self.plc_server),
+                       scada=_pinned(t.scada.with_endpoint(f"opc.tcp://{h}:{p.scada}/scada/"), self.scada_server),
+                       robot=robot)
 
     async def start(self) -> None:
         self.physics = self._physics()  # builds the FMUs on first use (cached)
@@ -129,8 +146,10 @@ class SimServers:
             self.ftp.start()
             self.line = RobotLineServer(self.robot, self.host, self.ports.robot_line)
             await self.line.start()
-        self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC")
-        self.scada_server = OpcUaDeviceServer(self.scada, self.host, self.ports.scada, "IppScada")
+        self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC",
+                                            self._security(self.template.plc))
+        self.scada_server = OpcUaDeviceServer(self.scada, self.host, self.ports.scada, "IppScada",
+                                              self._security(self.template.scada))
         await asyncio.gather(self.plc_server.start(), self.scada_server.start())
         robot = self.rws.url if self.rws is not None else f"line {self.line.url}, FTP {self.ftp.url}"  # type: ignore
         log.info("simulated plant: plc %s, scada %s, robot %s", self.plc_server.url, self.scada_server.url, robot)
@@ -191,7 +210,8 @@ class SimServers:
         self.plc = self.plc.restarted()
         self.plc.journal = self.journal  # retentive memory survives the power cycle
         await asyncio.sleep(down_s)
-        self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC")
+        self.plc_server = OpcUaDeviceServer(self.plc, self.host, self.ports.plc, "BrushingMachinePLC",
+                                            self._security(self.template.plc))
         await self.plc_server.start()
         log.warning("fault: PLC back on %s", self.plc_server.url)
 
