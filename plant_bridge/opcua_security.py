@@ -65,7 +65,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 from twin.errors import ConfigError
 
 __all__ = [
-    "OpcUaConfigError", "OpcUaSettings", "OpcUaSecuritySettings", "Pki", "ensure_own_certificate", "thumbprint",
+    "cell_application_uri", "OpcUaConfigError", "OpcUaSettings", "OpcUaSecuritySettings", "Pki",
+    "ensure_own_certificate", "thumbprint",
     "load_trust_store", "TrustListValidator", "OpcUaUserManager", "OperatorRuleset", "hash_password", "verify_password",
     "read_users_file", "POLICIES",
 ]
@@ -82,6 +83,12 @@ _KNOWN = {"anonymous", "policies", "pki_dir", "users_file", "users", "trusted_ce
           "certificate_days"}
 _HASH = "pbkdf2_sha256"
 _ITERATIONS = 200_000
+
+
+def cell_application_uri(cell_id: str) -> str:
+    """The cell's OPC UA application URI (in its certificate): its server's, and its links' to the PLC and the
+    SCADA, which open their sessions as the same application with the same certificate."""
+    return f"urn:finishing-cell:{cell_id}:opcua-server"
 
 
 class OpcUaConfigError(ConfigError):

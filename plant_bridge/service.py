@@ -27,6 +27,7 @@ from plant_bridge.dispatch import ScheduledDispatcher
 from plant_bridge.keys import DEVICES, Keys
 from plant_bridge.messages import OrderError
 from plant_bridge.mirror import Mirror
+from plant_bridge.opcua_security import OpcUaSettings
 from plant_bridge.opcua_server import CellOpcUaServer
 from plant_bridge.operation import CellOperation, GatedDevices
 from plant_bridge.orders import Intake, OrderBook
@@ -249,7 +250,10 @@ class CellService:
         port = self.options.opcua_port
         if not port:
             return None
-        server = CellOpcUaServer(self.operation, self.state, self.cell.cell_id, port=port)
+        # `[opcua]` of cell.toml (host, security); certificates and trust lists in <state>/pki (README "OPC UA")
+        settings = OpcUaSettings.from_dict(self.cell.raw.get("opcua"), self.cell.config_dir)
+        server = CellOpcUaServer(self.operation, self.state, self.cell.cell_id, host=settings.host, port=port,
+                                 security=settings.security, state_dir=self.options.state_dir)
         try:
             await server.start()
         except OSError as e:

@@ -145,11 +145,11 @@ def test_a_signed_and_encrypted_link_carries_signals_and_commands(tmp_path: Path
                     break
                 await asyncio.sleep(0.05)
             assert link.io.get("count") == 1, link.io
-            # the bridge's own certificate was made in its PKI folder, for the cell's application URI
+            # the bridge's own certificate was made in its PKI folder, for the cell's application URI (its server's)
             own = tmp_path / "bridge-pki" / "own" / "cert.der"
             san = x509.load_der_x509_certificate(own.read_bytes()).extensions.get_extension_for_class(
                 x509.SubjectAlternativeName).value
-            assert "urn:finishing-cell:cell-1" in san.get_values_for_type(x509.UniformResourceIdentifier)
+            assert "urn:finishing-cell:cell-1:opcua-server" in san.get_values_for_type(x509.UniformResourceIdentifier)
 
     asyncio.run(endpoints())
     asyncio.run(carried())

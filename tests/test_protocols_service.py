@@ -3,7 +3,8 @@
 A PLC restart and a robot line drop in the middle of a shoe: the cell holds with alarms,
 goes on when the links are back, and the order reaches `done`. Then a stock OPC UA client
 (asyncua's `uaread`, `uacall`, `uawrite` command-line tools, as subprocesses) reads the
-cell's PackML state and drives it through Hold and Unhold.
+cell's PackML state anonymously, is refused Hold anonymously, and drives it through Hold and Unhold as an
+operator (user and password over Basic256Sha256 SignAndEncrypt, a client certificate the cell trusts).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import PREFIX, ServiceProcess, free_port, get_json, stop_service, wait_ready
+from tests.opcua_pki import CertificateAuthority
 from tests.test_service import Mes, order
 
 pytestmark = pytest.mark.slow
@@ -66,6 +68,24 @@ def start_live(tmp: Path, config: Path, opcua_port: int) -> ServiceProcess:
     return ServiceProcess(proc, endpoint, log_path)
 
 
+def operator(tmp: Path, config: Path) -> list[str]:
+    """An operator of the cell's OPC UA server: a user in a users file, a client certificate its PKI trusts.
+
+    Returns the arguments that make asyncua's stock tools log in as it over Basic256Sha256 SignAndEncrypt.
+    """
+    cell_toml = config / "cell.toml"
+    text = cell_toml.read_text(encoding="utf-8")
+    assert text.count('users_file = ""') == 2  # [zenoh.security]'s and then [opcua.security]'s
+    head, _, tail = text.rpartition('users_file = ""')
+    cell_toml.write_text(head + 'users_file = "opcua-users"' + tail, encoding="utf-8")
+    (config / "opcua-users").write_text("operator:hold-the-line\n", encoding="utf-8")
+    ca = CertificateAuthority("plant CA")
+    ca.write_cert(tmp / "state" / "pki" / "trusted" / "plant-ca.der")
+    cert, key = ca.issue_client(tmp / "scada")
+    return ["--user", "operator", "--password", "hold-the-line", "--security",
+            f"Basic256Sha256,SignAndEncrypt,{cert},{key}"]
+
+
 def ua(tool: str, *args: str) -> subprocess.CompletedProcess:
     exe = shutil.which(tool) or str(Path(sys.executable).parent / tool)
     return subprocess.run([exe, *args], capture_output=True, text=True, timeout=60)
@@ -82,6 +102,7 @@ def wait_for(cond, timeout: float, what: str) -> None:  # noqa: ANN001
 def test_plc_restart_and_robot_line_drop_mid_shoe_then_a_stock_client_holds_the_cell(tmp_path: Path) -> None:
     plant = Plant(tmp_path)
     opcua_port = free_port()
+    auth = operator(tmp_path, plant.config)  # Hold and Unhold need an operator (README "OPC UA")
     svc = start_live(tmp_path, plant.config, opcua_port)
     mes = None
     try:
@@ -132,20 +153,22 @@ def test_plc_restart_and_robot_line_drop_mid_shoe_then_a_stock_client_holds_the_
         assert ua("uaread", "-u", url, "-n", state).stdout.strip() == "6"  # Execute
         good = ua("uaread", "-u", url, "-n", f"ns={ns};s=Cell.PackML.Admin.GoodCount")
         assert good.stdout.strip() == "1"
-        held = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Hold")
+        anonymous = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Hold")
+        assert anonymous.returncode != 0 and "BadUserAccessDenied" in anonymous.stdout + anonymous.stderr
+        held = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Hold", *auth)
         assert held.returncode == 0 and "Holding" in held.stdout, held.stdout + held.stderr
         wait_for(lambda: ua("uaread", "-u", url, "-n", state).stdout.strip() == "11", 30, "Held")
         assert get_json(mes.session, f"{PREFIX}/twin/state")[0]["packml_state"] == "Held"
-        again = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Start")
+        again = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Start", *auth)
         assert again.returncode != 0 and "BadInvalidState" in again.stdout + again.stderr
-        unheld = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Unhold")
+        unheld = ua("uacall", "-u", url, "-n", f"ns={ns};s=Cell.PackML", "-m", f"{ns}:Unhold", *auth)
         assert unheld.returncode == 0, unheld.stdout + unheld.stderr
         wait_for(lambda: ua("uaread", "-u", url, "-n", state).stdout.strip() == "6", 30, "Execute")
         # the PackTags handshake with writes: CntrlCmd = 4 (Hold), then CmdChangeRequest = true
-        assert ua("uawrite", "-u", url, "-n", f"ns={ns};s=Cell.PackML.Command.CntrlCmd", "-t", "int32", "4"
+        assert ua("uawrite", "-u", url, "-n", f"ns={ns};s=Cell.PackML.Command.CntrlCmd", "-t", "int32", "4", *auth
                   ).returncode == 0
         assert ua("uawrite", "-u", url, "-n", f"ns={ns};s=Cell.PackML.Command.CmdChangeRequest", "-t", "bool",
-                  "true").returncode == 0
+                  "true", *auth).returncode == 0
         wait_for(lambda: ua("uaread", "-u", url, "-n", state).stdout.strip() == "11", 30, "Held by CntrlCmd")
         assert get_json(mes.session, f"{PREFIX}/twin/state")[0]["packml_state"] == "Held"
         assert svc.alive()

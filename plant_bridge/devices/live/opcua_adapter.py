@@ -33,7 +33,13 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 from plant_bridge.devices.live.config import BridgeTiming, OpcUaDeviceConfig
 from plant_bridge.devices.live.link import LinkedDevice, LinkLost
 from plant_bridge.errors import DeviceError
-from plant_bridge.opcua_security import Pki, TrustListValidator, ensure_own_certificate, thumbprint
+from plant_bridge.opcua_security import (
+    Pki,
+    TrustListValidator,
+    cell_application_uri,
+    ensure_own_certificate,
+    thumbprint,
+)
 from plant_bridge.session import Bus
 
 __all__ = ["OpcUaAdapter", "OpcUaPlcAdapter", "OpcUaScadaAdapter", "from_ua", "SIGNAL_QUEUE"]
@@ -168,7 +174,7 @@ class OpcUaAdapter(LinkedDevice):
         certificate pinned (`server_certificate`) or judged by the trust list, and the user's password."""
         cfg = self.config
         pki = Pki(cfg.pki or Path("cell-state") / "pki")
-        app_uri = f"urn:finishing-cell:{self.bus.keys.prefix.rsplit('/', 1)[-1]}"  # the cell's, as its server's
+        app_uri = cell_application_uri(self.bus.keys.prefix.rsplit("/", 1)[-1])  # the cell's, as its server's
         cert, key = ensure_own_certificate(pki, app_uri)
         client.application_uri = app_uri
         mode = ua.MessageSecurityMode.SignAndEncrypt if cfg.security == "sign-and-encrypt" \
