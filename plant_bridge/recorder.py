@@ -1,7 +1,10 @@
-"""Recording every message under `P/**` to MCAP: one channel a key, JSON with JSON schemas.
+"""Recording every message under `P/**` to MCAP: one channel a key, JSON with flat JSON Schemas.
 
-An optional `derive` hook adds channels computed from each twin state (the Foxglove 3D
-channels of `plant_bridge.ui.foxglove`), written beside it with the same log time.
+Each raw channel carries what arrived on its key, unchanged (`finishing-cell replay` puts it back),
+with a schema Foxglove's JSON-schema parser loads (`plant_bridge.recording_schemas`: object root,
+one type a property). An optional `derive` hook (`plant_bridge.ui.foxglove_channels.FoxgloveChannels`)
+adds channels computed from the cell's messages in Foxglove's own protobuf schemas (3D transforms and
+scene, the log, the plotted signals), written beside their source with the same log time.
 
 Samples are queued on the transport's thread and written by one writer thread, so a
 burst never blocks Zenoh; `close()` drains the queue and finishes the file (summary and
@@ -10,61 +13,27 @@ index), so the recording opens in Foxglove and in the `mcap` library.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import BinaryIO
 
 import zenoh
 from mcap.writer import CompressionType, Writer
 
 from plant_bridge.keys import Keys
-from plant_bridge.messages import Command, Event, IoSignal, Order, OrderStatus, schema_of
+from plant_bridge.recording_schemas import ChannelSchema, RawChannels
 from plant_bridge.session import undeclare
 
-__all__ = ["Recorder", "schema_for_key", "Derive"]
+__all__ = ["Recorder", "Derive"]
 
-# (twin state payload, log time [ns]) -> [(topic, schema name, JSON schema, JSON payload)]
-Derive = Callable[[bytes, int], "list[tuple[str, str, dict[str, Any], bytes]]"]
+# (key, payload, log time [ns]) -> [(topic, channel schema, encoded message)]
+Derive = Callable[[str, bytes, int], "list[tuple[str, ChannelSchema, bytes]]"]
 
 log = logging.getLogger(__name__)
-
-_TWIN_SCHEMA: dict[str, Any] = {
-    "title": "TwinState",
-    "type": "object",
-    "required": ["ts", "mode", "packml_state", "robot", "io", "storages", "orders"],
-    "properties": {
-        "ts": {"type": "number"},
-        "mode": {"type": "string", "enum": ["sim", "live"]},
-        "packml_state": {"type": "string"},
-        "robot": {"type": "object"},
-        "io": {"type": "object"},
-        "storages": {"type": "array", "items": {"type": "object"}},
-        "orders": {"type": "object"},
-    },
-}
-
-
-def schema_for_key(keys: Keys, key: str) -> tuple[str, dict[str, Any]]:
-    """(schema name, JSON schema) of the messages on `key`."""
-    rel = keys.relative(key)
-    if rel.startswith("mes/orders/"):
-        return "Order", schema_of(Order)
-    if rel.startswith("orders/") and rel.endswith("/status"):
-        return "OrderStatus", schema_of(OrderStatus)
-    if rel.startswith("io/"):
-        return "IoSignal", schema_of(IoSignal)
-    if rel.startswith("cmd/"):
-        return "Command", schema_of(Command)
-    if rel == "events":
-        return "Event", schema_of(Event)
-    if rel == "twin/state":
-        return "TwinState", _TWIN_SCHEMA
-    return "Json", {"title": "Json"}
 
 
 class Recorder:
@@ -82,8 +51,9 @@ class Recorder:
         self._sub: zenoh.Subscriber | None = None
         self._stream: BinaryIO | None = None
         self._writer: Writer | None = None
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self._schemas: dict[ChannelSchema, int] = {}
+        self._raw: RawChannels[int] = RawChannels(keys, self._register)
+        self._derived: dict[tuple[str, ChannelSchema], int] = {}
         self._seq = 0
         self.written = 0
 
@@ -103,19 +73,16 @@ class Recorder:
         self._queue.append((str(sample.key_expr), payload, time.time_ns()))
         self._wake.set()
 
-    def _channel(self, key: str, named: tuple[str, dict[str, Any]] | None = None) -> int:
-        ch = self._channels.get(key)
-        if ch is None:
-            assert self._writer is not None
-            name, schema = named or schema_for_key(self.keys, key)
-            sid = self._schemas.get(name)
-            if sid is None:
-                sid = self._writer.register_schema(name=name, encoding="jsonschema",
-                                                   data=json.dumps(schema).encode())
-                self._schemas[name] = sid
-            ch = self._writer.register_channel(topic=key, message_encoding="json", schema_id=sid)
-            self._channels[key] = ch
-        return ch
+    def _register(self, topic: str, schema: ChannelSchema | None) -> int:
+        """A new channel; a schema written once however many channels use it (None: schemaless JSON)."""
+        assert self._writer is not None
+        if schema is None:
+            return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=0)
+        sid = self._schemas.get(schema)
+        if sid is None:
+            sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
+            self._schemas[schema] = sid
+        return self._writer.register_channel(topic=topic, message_encoding=schema.message_encoding, schema_id=sid)
 
     def _drain(self) -> None:
         assert self._writer is not None
@@ -123,23 +90,25 @@ class Recorder:
         while q:
             key, payload, t_ns = q.popleft()
             self._seq += 1
-            self._writer.add_message(channel_id=self._channel(key), log_time=t_ns, data=payload,
+            self._writer.add_message(channel_id=self._raw.channel(key, payload), log_time=t_ns, data=payload,
                                      publish_time=t_ns, sequence=self._seq)
             self.written += 1
-            if self.derive is not None and key == self.keys.twin_state:
-                self._write_derived(payload, t_ns)
+            if self.derive is not None:
+                self._write_derived(key, payload, t_ns)
 
-    def _write_derived(self, payload: bytes, t_ns: int) -> None:
+    def _write_derived(self, key: str, payload: bytes, t_ns: int) -> None:
         assert self._writer is not None and self.derive is not None
         try:
-            derived = self.derive(payload, t_ns)
-        except Exception as e:  # noqa: BLE001 - the JSON channels are recorded whatever happens here
-            log.warning("recorder: derived channels: %s", e)
+            derived = self.derive(key, payload, t_ns)
+        except Exception as e:  # noqa: BLE001 - the cell's own channels are recorded whatever happens here
+            log.warning("recorder: derived channels of %s: %s", key, e)
             return
-        for topic, name, schema, data in derived:
+        for topic, schema, data in derived:
+            ch = self._derived.get((topic, schema))
+            if ch is None:
+                ch = self._derived[(topic, schema)] = self._register(topic, schema)
             self._seq += 1
-            self._writer.add_message(channel_id=self._channel(topic, (name, schema)), log_time=t_ns, data=data,
-                                     publish_time=t_ns, sequence=self._seq)
+            self._writer.add_message(channel_id=ch, log_time=t_ns, data=data, publish_time=t_ns, sequence=self._seq)
             self.written += 1
 
     def _loop(self) -> None:

@@ -37,7 +37,8 @@ from plant_bridge.program_store import ProgramStore
 from plant_bridge.recorder import Recorder
 from plant_bridge.session import Bus, open_session, zenoh_config
 from plant_bridge.store import Store
-from plant_bridge.ui.foxglove import FoxgloveRecording
+from plant_bridge.ui.foxglove_channels import FoxgloveChannels
+from plant_bridge.ui.foxglove_live import FoxgloveLive, FoxgloveLiveError
 from plant_bridge.ui.view import OperatorView
 from twin.calibration import CalibrationHistory
 from twin.calibration import apply as apply_calibration
@@ -65,6 +66,7 @@ class ServiceOptions:
     listen: tuple[str, ...] | None = None  # override the config's Zenoh endpoints
     connect: tuple[str, ...] | None = None
     opcua_port: int | None = 4840  # the cell's own OPC UA server (None or 0: none)
+    foxglove_port: int | None = None  # `--foxglove PORT`: the live cell to Foxglove over WebSocket (None or 0: none)
     extra: dict = field(default_factory=dict)
 
 
@@ -133,7 +135,7 @@ class CellService:
         devices = None
         try:
             if opts.record is not None:
-                recorder = Recorder(session, self.keys, opts.record, derive=FoxgloveRecording(cell))
+                recorder = Recorder(session, self.keys, opts.record, derive=FoxgloveChannels(self.keys, cell))
                 recorder.start()
             robot = load_robot(cell)
             self.state = TwinState(mode=opts.mode, storage_count=len(cell.storages))
@@ -180,6 +182,7 @@ class CellService:
             self.plant = plant
             self.operation.start()
             self.opcua = await self._start_opcua()
+            self.foxglove = self._start_foxglove(session)
             self._tasks.append(asyncio.create_task(self.controller.run(), name="controller"))
             self.operator_view = OperatorView(self, opts.ui_port, control=opts.ui_control)
             await self.operator_view.start()
@@ -234,6 +237,8 @@ class CellService:
             self.calibration.stop()
         if mirror is not None:
             mirror.stop()
+        if getattr(self, "foxglove", None) is not None:
+            self.foxglove.stop()
         if recorder is not None:
             recorder.close()
         bus.close()
@@ -244,6 +249,19 @@ class CellService:
 
     def stop(self) -> None:
         self.stopping.set()
+
+    def _start_foxglove(self, session) -> FoxgloveLive | None:  # noqa: ANN001 - the service's Zenoh session
+        """The live Foxglove server; a port already taken is an alarm, not the end of the service."""
+        port = self.options.foxglove_port
+        if not port:
+            return None
+        server = FoxgloveLive(session, self.keys, self.cell, port)
+        try:
+            server.start()
+        except FoxgloveLiveError as e:
+            self.bus.event("alarm", str(e), code="foxglove-port", source="foxglove")
+            return None
+        return server
 
     async def _start_opcua(self) -> CellOpcUaServer | None:
         """The cell's own OPC UA server; a port already taken is an alarm, not the end of the service."""

@@ -12,6 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
+from google.protobuf.json_format import MessageToDict
 from mcap.reader import make_reader
 
 from plant_bridge.clock import SimClock
@@ -62,6 +66,10 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
         mes.close()
         assert stop_service(svc) == 0, svc.log()
     return path
+
+
+def _as_dict(msg) -> dict:  # noqa: ANN001 - a protobuf message, field names as in its .proto
+    return MessageToDict(msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
 
 
 def _recorded(path: Path, topic: str) -> list[tuple[int, dict]]:
@@ -153,18 +161,19 @@ def test_recording_shows_robot_and_shoes_in_foxglove(recording: Path) -> None:
         tf_ch, scene_ch = by_topic["/cell/transforms"], by_topic["/cell/scene"]
         assert schemas[tf_ch.schema_id].name == "foxglove.FrameTransforms"
         assert schemas[scene_ch.schema_id].name == "foxglove.SceneUpdate"
-        for ch in (tf_ch, scene_ch):
-            assert ch.message_encoding == "json" and schemas[ch.schema_id].encoding == "jsonschema"
-            assert json.loads(schemas[ch.schema_id].data)["title"] == schemas[ch.schema_id].name
+        for ch in (tf_ch, scene_ch):  # Foxglove's own protobuf schemas (issue 16; JSON Schemas before)
+            assert ch.message_encoding == "protobuf" and schemas[ch.schema_id].encoding == "protobuf"
+            fds = FileDescriptorSet.FromString(schemas[ch.schema_id].data)
+            assert f"foxglove/{schemas[ch.schema_id].name.split('.')[1]}.proto" in {f.name for f in fds.file}
         twin_by_time: dict[int, dict] = {}
         transforms, scenes = [], []
         for _s, ch, m in reader.iter_messages(topics=[KEYS.twin_state, "/cell/transforms", "/cell/scene"]):
             if ch.topic == KEYS.twin_state:
                 twin_by_time[m.log_time] = json.loads(m.data)
             elif ch.topic == "/cell/transforms":
-                transforms.append((m.log_time, json.loads(m.data)))
+                transforms.append((m.log_time, _as_dict(FrameTransforms.FromString(m.data))))
             else:
-                scenes.append(json.loads(m.data))
+                scenes.append(_as_dict(SceneUpdate.FromString(m.data)))
     assert len(transforms) > 5 and scenes
     rng = np.random.default_rng(3)
     shoe_frames = set()
@@ -185,7 +194,7 @@ def test_recording_shows_robot_and_shoes_in_foxglove(recording: Path) -> None:
     shoe_entity = next(e for s in scenes for e in s["entities"] if e["id"] == "shoe/REP-1-R")
     assert shoe_entity["frame_id"] == "shoe/REP-1-R" and shoe_entity["frame_locked"]
     assert len(shoe_entity["triangles"][0]["points"]) % 3 == 0 and shoe_entity["triangles"][0]["points"]
-    assert all(s["deletions"][0]["type"] == 1 for s in scenes)  # each update is the whole scene
+    assert all(s["deletions"][0]["type"] == "ALL" for s in scenes)  # each update is the whole scene
 
 
 def test_replay_command_republishes_and_refuses_bad_input(recording: Path, tmp_path: Path) -> None:

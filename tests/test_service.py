@@ -253,9 +253,13 @@ def test_plc_signal_mirrored_and_recording(tmp_path: Path) -> None:
         assert f"{PREFIX}/orders/REC-1/status" in topics
         assert f"{PREFIX}/twin/state" in topics
         assert f"{PREFIX}/io/plc/test.new_signal" in topics
-        for ch in topics.values():
-            assert ch.message_encoding == "json"
-            assert schemas[ch.schema_id].encoding == "jsonschema"
+        for ch in topics.values():  # the cell's keys as JSON; the Foxglove channels beside them in protobuf
+            if ch.topic.startswith(f"{PREFIX}/"):
+                assert ch.message_encoding == "json"
+                assert schemas[ch.schema_id].encoding == "jsonschema"
+            else:
+                assert ch.topic.startswith("/cell/")
+                assert ch.message_encoding == "protobuf" and schemas[ch.schema_id].encoding == "protobuf"
         states = []
         twin_msgs = 0
         for _schema, channel, message in reader.iter_messages():

@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to")
     p.add_argument("--opcua-port", type=int, default=4840, metavar="PORT",
                    help="the cell's own OPC UA server for the plant's SCADA (0: none)")
+    p.add_argument("--foxglove", type=int, default=0, metavar="PORT",
+                   help="serve the live cell to Foxglove over its WebSocket protocol on PORT (default 0: none)")
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=run)
 
@@ -53,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--time-scale must be positive, got {args.time_scale}")
     if not 0 <= args.opcua_port <= 65535:
         return fail(f"--opcua-port must be 0 to 65535, got {args.opcua_port}")
+    if not 0 <= args.foxglove <= 65535:
+        return fail(f"--foxglove must be a port, 0 to 65535, got {args.foxglove}")
     if args.duration is not None and not args.duration > 0:
         return fail(f"--duration must be positive, got {args.duration}")
     opts = ServiceOptions(
@@ -60,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         record=args.record, ui_port=args.ui or None, ui_control=args.ui_control, duration_s=args.duration,
         listen=tuple(args.listen) if args.listen else None, connect=tuple(args.connect) if args.connect else None,
         opcua_port=args.opcua_port or None,
+        foxglove_port=args.foxglove or None,
     )
     try:
         return asyncio.run(_serve(opts))

@@ -3,8 +3,9 @@
 - `OperatorView`: what `finishing-cell up` starts (the `cell` command device, and with
   `--ui PORT` the web page on the service's loop).
 - `ViewHub`, `UiServer`: the page's data and its HTTP/WebSocket server (also used by replay).
-- `CellScene`: the cell as a 3D scene (page and Foxglove); `plant_bridge.ui.foxglove` the
-  Foxglove channels of recordings.
+- `CellScene`: the cell as a 3D scene (page and Foxglove); `plant_bridge.ui.foxglove` its 3D
+  channels in Foxglove's schemas, `foxglove_channels` every channel derived for Foxglove (3D, log,
+  signals), `foxglove_live` the live server of `up --foxglove PORT`.
 """
 
 from plant_bridge.ui.alarms import Alarm, AlarmLog, UnknownAlarm

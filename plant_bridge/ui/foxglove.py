@@ -1,6 +1,6 @@
-"""Foxglove channels of a recording: the robot, the shoes and the cell in Foxglove's 3D panel.
+"""Foxglove's 3D channels of the cell: the robot, the shoes and the cell in Foxglove's 3D panel.
 
-Beside the JSON channels of `P/**`, the recorder writes, from each twin state:
+From each twin state (in a recording, and on the live server of `up --foxglove PORT`):
 
 - `/cell/transforms` (`foxglove.FrameTransforms`): every robot link (forward kinematics of
   `twin.robot` at the recorded joints), each shoe in the cell, and each felt roller turned
@@ -10,13 +10,12 @@ Beside the JSON channels of `P/**`, the recorder writes, from each twin state:
   frame. Each update replaces the whole scene, so that the last one before any instant is
   enough to draw it (Foxglove shows the latest message of a topic after a seek).
 
-Schemas: Foxglove's published JSON schemas for these messages (jsonschema encoding), written
-out here; nothing is downloaded.
+Messages: Foxglove's own protobuf classes (`foxglove-schemas-protobuf`), protobuf-encoded; the
+channel's schema is the message's FileDescriptorSet (`ChannelSchema.protobuf`).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -26,16 +25,34 @@ from typing import Any
 
 import msgspec
 import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.TriangleListPrimitive_pb2 import TriangleListPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.duration_pb2 import Duration
+from google.protobuf.timestamp_pb2 import Timestamp
 
+from plant_bridge.recording_schemas import ChannelSchema
 from plant_bridge.ui.scene import CellScene, coarse_mesh, pose7, shoe_mesh_key
 from twin.cell import Cell
 
 __all__ = [
-    "FRAME_TRANSFORMS_SCHEMA",
-    "SCENE_UPDATE_SCHEMA",
     "TOPIC_TRANSFORMS",
     "TOPIC_SCENE",
     "BASE_FRAME",
+    "TRANSFORMS_SCHEMA",
+    "SCENE_SCHEMA",
+    "Derived",
     "FoxgloveRecording",
     "FoxgloveFrames",
 ]
@@ -45,153 +62,31 @@ log = logging.getLogger(__name__)
 TOPIC_TRANSFORMS = "/cell/transforms"
 TOPIC_SCENE = "/cell/scene"
 BASE_FRAME = "base"
+TRANSFORMS_SCHEMA = ChannelSchema.protobuf(FrameTransforms)
+SCENE_SCHEMA = ChannelSchema.protobuf(SceneUpdate)
 
-
-# ---------------------------------------------------------------------- schemas
-def _num(desc: str) -> dict[str, Any]:
-    return {"type": "number", "description": desc}
-
-
-def _time(desc: str, signed: bool = False) -> dict[str, Any]:
-    sec: dict[str, Any] = {"type": "integer"} if signed else {"type": "integer", "minimum": 0}
-    return {"type": "object", "title": "duration" if signed else "time", "description": desc,
-            "properties": {"sec": sec, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-
-
-def _vec3(desc: str, title: str = "foxglove.Vector3") -> dict[str, Any]:
-    return {"title": title, "description": desc, "type": "object",
-            "properties": {k: _num(f"{k} coordinate length") for k in "xyz"}}
-
-
-def _quat(desc: str) -> dict[str, Any]:
-    return {"title": "foxglove.Quaternion", "description": desc, "type": "object",
-            "properties": {k: _num(f"{k} value") for k in "xyzw"}}
-
-
-def _pose(desc: str) -> dict[str, Any]:
-    return {"title": "foxglove.Pose", "description": desc, "type": "object",
-            "properties": {"position": _vec3("Point denoting position in 3D space"),
-                           "orientation": _quat("Quaternion denoting orientation in 3D space")}}
-
-
-def _color(desc: str) -> dict[str, Any]:
-    return {"title": "foxglove.Color", "description": desc, "type": "object",
-            "properties": {"r": _num("Red value between 0 and 1"), "g": _num("Green value between 0 and 1"),
-                           "b": _num("Blue value between 0 and 1"), "a": _num("Alpha value between 0 and 1")}}
-
-
-def _prim(title: str, desc: str, props: dict[str, Any]) -> dict[str, Any]:
-    return {"type": "array", "description": desc,
-            "items": {"title": title, "type": "object", "properties": props}}
-
-
-FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.FrameTransforms",
-    "description": "An array of FrameTransform messages",
-    "type": "object",
-    "properties": {
-        "transforms": {
-            "type": "array",
-            "description": "Array of transforms",
-            "items": {
-                "title": "foxglove.FrameTransform",
-                "description": "A transform between two reference frames in 3D space",
-                "type": "object",
-                "properties": {
-                    "timestamp": _time("Timestamp of transform"),
-                    "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
-                    "child_frame_id": {"type": "string", "description": "Name of the child frame"},
-                    "translation": _vec3("Translation component of the transform"),
-                    "rotation": _quat("Rotation component of the transform"),
-                },
-            },
-        }
-    },
-}
-
-_ENTITY_PROPS: dict[str, Any] = {
-    "timestamp": _time("Timestamp of the entity"),
-    "frame_id": {"type": "string", "description": "Frame of reference"},
-    "id": {"type": "string", "description": "Identifier for the entity"},
-    "lifetime": _time("Length of time after which the entity is removed; zero: until replaced", signed=True),
-    "frame_locked": {"type": "boolean", "description": "Whether the entity follows its frame as it moves"},
-    "metadata": _prim("foxglove.KeyValuePair", "Additional metadata",
-                      {"key": {"type": "string"}, "value": {"type": "string"}}),
-    "arrows": _prim("foxglove.ArrowPrimitive", "Arrow primitives",
-                    {"pose": _pose("Pose of the arrow's tail"), "shaft_length": _num("Shaft length"),
-                     "shaft_diameter": _num("Shaft diameter"), "head_length": _num("Head length"),
-                     "head_diameter": _num("Head diameter"), "color": _color("Color of the arrow")}),
-    "cubes": _prim("foxglove.CubePrimitive", "Cube primitives",
-                   {"pose": _pose("Position of the center of the cube and orientation of the cube"),
-                    "size": _vec3("Size of the cube along each axis"), "color": _color("Color of the cube")}),
-    "spheres": _prim("foxglove.SpherePrimitive", "Sphere primitives",
-                     {"pose": _pose("Position of the center of the sphere"),
-                      "size": _vec3("Size (diameter) of the sphere along each axis"),
-                      "color": _color("Color of the sphere")}),
-    "cylinders": _prim("foxglove.CylinderPrimitive", "Cylinder primitives",
-                       {"pose": _pose("Position of the center of the cylinder; flat faces perpendicular to z"),
-                        "size": _vec3("Size of the cylinder's bounding box"),
-                        "bottom_scale": _num("0-1, ratio of the bottom face's diameter to the bounding box"),
-                        "top_scale": _num("0-1, ratio of the top face's diameter to the bounding box"),
-                        "color": _color("Color of the cylinder")}),
-    "lines": _prim("foxglove.LinePrimitive", "Line primitives", {"type": {"type": "integer"},
-                                                                 "pose": _pose("Origin of lines")}),
-    "triangles": _prim("foxglove.TriangleListPrimitive", "Triangle list primitives",
-                       {"pose": _pose("Origin of triangles relative to reference frame"),
-                        "points": {"type": "array", "items": _vec3("A point", "foxglove.Point3"),
-                                   "description": "Vertices, interpreted as a list of triples"},
-                        "color": _color("Solid color for the whole shape"),
-                        "colors": {"type": "array", "items": _color("A color in RGBA format")},
-                        "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}),
-    "texts": _prim("foxglove.TextPrimitive", "Text primitives",
-                   {"pose": _pose("Position of the center of the text box"),
-                    "billboard": {"type": "boolean", "description": "Always face the camera"},
-                    "font_size": _num("Font size (height of one line of text)"),
-                    "scale_invariant": {"type": "boolean", "description": "font_size in screen pixels"},
-                    "color": _color("Color of the text"), "text": {"type": "string", "description": "Text"}}),
-    "models": _prim("foxglove.ModelPrimitive", "Model primitives",
-                    {"pose": _pose("Origin of model"), "scale": _vec3("Scale factor"),
-                     "color": _color("Solid color"), "override_color": {"type": "boolean"},
-                     "url": {"type": "string"}, "media_type": {"type": "string"},
-                     "data": {"type": "string", "contentEncoding": "base64"}}),
-}
-
-SCENE_UPDATE_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene",
-    "type": "object",
-    "properties": {
-        "deletions": _prim("foxglove.SceneEntityDeletion", "Scene entities to delete", {
-            "timestamp": _time("Only matching entities earlier than this timestamp will be deleted"),
-            "type": {"title": "foxglove.SceneEntityDeletionType", "description": "Type of deletion action to perform",
-                     "oneOf": [{"title": "MATCHING_ID", "const": 0}, {"title": "ALL", "const": 1}]},
-            "id": {"type": "string", "description": "Identifier which must match if `type` is `MATCHING_ID`."},
-        }),
-        "entities": _prim("foxglove.SceneEntity", "Scene entities to add or replace", _ENTITY_PROPS),
-    },
-}
+# one message of a channel derived from the cell's own: (topic, its channel's schema, encoded message)
+Derived = tuple[str, ChannelSchema, bytes]
 
 
 # ---------------------------------------------------------------------- messages
-def _stamp(t_ns: int) -> dict[str, int]:
-    return {"sec": int(t_ns // 1_000_000_000), "nsec": int(t_ns % 1_000_000_000)}
+def _stamp(t_ns: int) -> Timestamp:
+    return Timestamp(seconds=int(t_ns // 1_000_000_000), nanos=int(t_ns % 1_000_000_000))
 
 
-def _fx_pose(p: list[float]) -> dict[str, Any]:
-    return {"position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": p[4], "y": p[5], "z": p[6], "w": p[3]}}
+def _fx_pose(p: list[float]) -> Pose:
+    return Pose(position=Vector3(x=p[0], y=p[1], z=p[2]),
+                orientation=Quaternion(x=p[4], y=p[5], z=p[6], w=p[3]))
 
 
-def _rgba(c: tuple[float, ...] | list[float]) -> dict[str, float]:
-    return {"r": float(c[0]), "g": float(c[1]), "b": float(c[2]), "a": float(c[3]) if len(c) > 3 else 1.0}
+def _rgba(c: tuple[float, ...] | list[float]) -> Color:
+    return Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(c[3]) if len(c) > 3 else 1.0)
 
 
-def _entity(eid: str, frame: str, stamp: dict[str, int], **prims: list[dict[str, Any]]) -> dict[str, Any]:
-    e: dict[str, Any] = {"timestamp": stamp, "frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-                         "frame_locked": True, "metadata": []}
-    for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        e[k] = prims.get(k, [])
-    return e
+def _entity(eid: str, frame: str, stamp: Timestamp, **prims: list[Any]) -> SceneEntity:
+    """One entity, locked to its frame, kept until the next update replaces the scene."""
+    return SceneEntity(timestamp=stamp, frame_id=frame, id=eid, lifetime=Duration(seconds=0, nanos=0),
+                       frame_locked=True, **prims)
 
 
 MeshLoader = Callable[[Mapping[str, Any]], "tuple[np.ndarray, np.ndarray] | None"]
@@ -201,17 +96,17 @@ _STORAGE_COLOURS = {"free": (0.3, 0.48, 0.3, 1.0), "drying": (0.82, 0.54, 0.17, 
 
 
 class FoxgloveFrames:
-    """Turns twin states into FrameTransforms and SceneUpdate messages (dicts)."""
+    """Turns twin states into `foxglove.FrameTransforms` and `foxglove.SceneUpdate` messages."""
 
     def __init__(self, scene: CellScene, mesh_loader: MeshLoader | None = None, mesh_cell_m: float = 0.012) -> None:
         self.scene = scene
         self.mesh_loader = mesh_loader
         self.mesh_cell_m = mesh_cell_m
-        self._meshes: dict[str, list[dict[str, float]] | None] = {}
+        self._meshes: dict[str, list[Point3] | None] = {}
         self._angles: dict[str, float] = dict.fromkeys(scene.rollers, 0.0)
         self._last_t_ns: int | None = None
 
-    def transforms(self, snap: Mapping[str, Any], t_ns: int) -> dict[str, Any]:
+    def transforms(self, snap: Mapping[str, Any], t_ns: int) -> FrameTransforms:
         robot = snap.get("robot") or {}
         frames = self.scene.frames(robot.get("joints") or [0.0] * 6, snap.get("shoes") or {})
         plc = (snap.get("io") or {}).get("plc") or {}
@@ -229,13 +124,13 @@ class FoxgloveFrames:
             self._angles[tool] = (self._angles[tool] + rpm / 60.0 * 2 * math.pi * dt) % (2 * math.pi)
             out.append(self._tf(BASE_FRAME, f"roller/{tool}", pose7(self.scene.roller_T(tool, self._angles[tool])),
                                 stamp))
-        return {"transforms": out}
+        return FrameTransforms(transforms=out)
 
     @staticmethod
-    def _tf(parent: str, child: str, p: list[float], stamp: dict[str, int]) -> dict[str, Any]:
-        return {"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child,
-                "translation": {"x": p[0], "y": p[1], "z": p[2]},
-                "rotation": {"x": p[4], "y": p[5], "z": p[6], "w": p[3]}}
+    def _tf(parent: str, child: str, p: list[float], stamp: Timestamp) -> FrameTransform:
+        return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+                              translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                              rotation=Quaternion(x=p[4], y=p[5], z=p[6], w=p[3]))
 
     @staticmethod
     def storage_state(slot: Mapping[str, Any], now: float) -> tuple[str, float | None]:
@@ -258,24 +153,24 @@ class FoxgloveFrames:
         shoes = tuple(sorted((k, v.get("location")) for k, v in (snap.get("shoes") or {}).items()))
         return tuple(slots), shoes
 
-    def scene_update(self, snap: Mapping[str, Any], t_ns: int) -> dict[str, Any]:
+    def scene_update(self, snap: Mapping[str, Any], t_ns: int) -> SceneUpdate:
         stamp = _stamp(t_ns)
-        groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
+        groups: dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]] = {}
         for p in self.scene.prims:
             if p.group == "storage":
                 continue
             frame = p.parent if p.parent != "base" else BASE_FRAME
             frame = frame.replace("roller:", "roller/")
-            key = f"{p.group}/{p.name.split('/')[0]}"
-            g = groups.setdefault(key, {"frame": frame, "cubes": [], "cylinders": []})  # type: ignore[dict-item]
+            _frame, cubes, cylinders = groups.setdefault(f"{p.group}/{p.name.split('/')[0]}", (frame, [], []))
             if p.kind == "box":
-                g["cubes"].append({"pose": _fx_pose(p.pose), "size": dict(zip("xyz", p.size, strict=True)),
-                                   "color": _rgba(p.colour)})
+                cubes.append(CubePrimitive(pose=_fx_pose(p.pose), size=Vector3(x=p.size[0], y=p.size[1], z=p.size[2]),
+                                           color=_rgba(p.colour)))
             else:
                 r, length = p.size
-                g["cylinders"].append({"pose": _fx_pose(p.pose), "size": {"x": 2 * r, "y": 2 * r, "z": length},
-                                       "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(p.colour)})
-        entities = [_entity(k, str(g.pop("frame")), stamp, **g) for k, g in groups.items()]  # type: ignore[arg-type]
+                cylinders.append(CylinderPrimitive(pose=_fx_pose(p.pose), size=Vector3(x=2 * r, y=2 * r, z=length),
+                                                   bottom_scale=1.0, top_scale=1.0, color=_rgba(p.colour)))
+        entities = [_entity(k, frame, stamp, cubes=cubes, cylinders=cylinders)
+                    for k, (frame, cubes, cylinders) in groups.items()]
         now = float(snap.get("ts") or 0.0)
         storage_pose = {s["index"]: s["pose"] for s in self.scene.static()["storages"]}
         for s in snap.get("storages") or []:
@@ -288,31 +183,34 @@ class FoxgloveFrames:
             peg = _fx_pose(pose7(_T(p) @ _offset(0, 0, -0.05)))
             text = _fx_pose(pose7(_T(p) @ _offset(0, 0, 0.06)))
             entities.append(_entity(f"storage/{idx}", BASE_FRAME, stamp,
-                                    cylinders=[{"pose": peg, "size": {"x": 0.024, "y": 0.024, "z": 0.10},
-                                                "bottom_scale": 1.0, "top_scale": 1.0,
-                                                "color": _rgba(_STORAGE_COLOURS[st])}],
-                                    texts=[{"pose": text, "billboard": True, "font_size": 14.0,
-                                            "scale_invariant": True, "color": _rgba((1, 1, 1, 1)),
-                                            "text": label}]))
+                                    cylinders=[CylinderPrimitive(pose=peg, size=Vector3(x=0.024, y=0.024, z=0.10),
+                                                                 bottom_scale=1.0, top_scale=1.0,
+                                                                 color=_rgba(_STORAGE_COLOURS[st]))],
+                                    texts=[TextPrimitive(pose=text, billboard=True, font_size=14.0,
+                                                         scale_invariant=True, color=_rgba((1, 1, 1, 1)),
+                                                         text=label)]))
         for shoe_id, shoe in (snap.get("shoes") or {}).items():
             loc = str(shoe.get("location", ""))
             if self.scene.shoe_T(loc, np.eye(4)) is None:
                 continue
             tri = self._mesh_points(shoe)
-            prims: dict[str, list[dict[str, Any]]] = {}
+            prims: dict[str, list[Any]] = {}
             ident = _fx_pose([0, 0, 0, 1, 0, 0, 0])
             if tri:
-                prims["triangles"] = [{"pose": ident, "points": tri, "color": _rgba((0.35, 0.19, 0.09, 1.0)),
-                                       "colors": [], "indices": []}]
+                prims["triangles"] = [TriangleListPrimitive(pose=ident, points=tri,
+                                                            color=_rgba((0.35, 0.19, 0.09, 1.0)))]
             else:
-                prims["cubes"] = [{"pose": _fx_pose([0.075, 0, -0.05, 1, 0, 0, 0]),
-                                   "size": {"x": 0.27, "y": 0.1, "z": 0.1}, "color": _rgba((0.35, 0.19, 0.09, 1))}]
-            prims["texts"] = [{"pose": _fx_pose([0.0, 0.0, 0.05, 1, 0, 0, 0]), "billboard": True, "font_size": 12.0,
-                               "scale_invariant": True, "color": _rgba((1.0, 0.85, 0.6, 1.0)), "text": shoe_id}]
+                prims["cubes"] = [CubePrimitive(pose=_fx_pose([0.075, 0, -0.05, 1, 0, 0, 0]),
+                                                size=Vector3(x=0.27, y=0.1, z=0.1),
+                                                color=_rgba((0.35, 0.19, 0.09, 1)))]
+            prims["texts"] = [TextPrimitive(pose=_fx_pose([0.0, 0.0, 0.05, 1, 0, 0, 0]), billboard=True,
+                                            font_size=12.0, scale_invariant=True,
+                                            color=_rgba((1.0, 0.85, 0.6, 1.0)), text=shoe_id)]
             entities.append(_entity(f"shoe/{shoe_id}", f"shoe/{shoe_id}", stamp, **prims))
-        return {"deletions": [{"timestamp": stamp, "type": 1, "id": ""}], "entities": entities}
+        return SceneUpdate(deletions=[SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletion.Type.ALL, id="")],
+                           entities=entities)
 
-    def _mesh_points(self, shoe: Mapping[str, Any]) -> list[dict[str, float]] | None:
+    def _mesh_points(self, shoe: Mapping[str, Any]) -> list[Point3] | None:
         key = shoe_mesh_key(shoe)
         if key not in self._meshes:
             pts = None
@@ -322,7 +220,7 @@ class FoxgloveFrames:
                     if loaded is not None:
                         v, f = coarse_mesh(*loaded, cell_m=self.mesh_cell_m)
                         tri = np.round(v[f.reshape(-1)], 4)
-                        pts = [{"x": float(a), "y": float(b), "z": float(c)} for a, b, c in tri]
+                        pts = [Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in tri]
                 except Exception as e:  # noqa: BLE001 - a box stands in for a shoe without a mesh
                     log.warning("foxglove: shoe mesh %s: %s", key, e)
             self._meshes[key] = pts
@@ -341,15 +239,14 @@ def _offset(x: float, y: float, z: float) -> np.ndarray:
     return T
 
 
-_enc = msgspec.json.Encoder()
-
-
 class FoxgloveRecording:
-    """The recorder's hook: `(twin state payload, log time) -> [(topic, schema name, schema, data)]`.
+    """The 3D channels from twin states: `(twin state payload, log time [ns]) -> [Derived]`.
 
     Transforms go out with every twin state, at most `max_hz`; the scene when what it
     shows changed (at most 1 Hz) and at least every `scene_every_s` seconds.
-    The robot model loads on the first twin state (in the recorder's thread).
+    The robot model loads on the first twin state (in the caller's thread).
+    `wanted(topic)` (optional) says which of the two channels anyone listens to: the live server
+    computes nothing for a channel no client subscribed.
     """
 
     def __init__(self, cell: Cell, max_hz: float = 20.0, scene_every_s: float = 10.0) -> None:
@@ -361,8 +258,6 @@ class FoxgloveRecording:
         self._last_scene_ns = -(1 << 62)
         self._signature: tuple | None = None
         self._lock = threading.Lock()
-        self._schemas = {TOPIC_TRANSFORMS: ("foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-                         TOPIC_SCENE: ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)}
         self.cost_s = 0.0
 
     def _ensure(self) -> FoxgloveFrames:
@@ -380,8 +275,12 @@ class FoxgloveRecording:
             self._frames = FoxgloveFrames(CellScene(cell, load_robot(cell)), mesh)
         return self._frames
 
-    def __call__(self, payload: bytes, t_ns: int) -> list[tuple[str, str, dict[str, Any], bytes]]:
+    def __call__(self, payload: bytes, t_ns: int, wanted: Callable[[str], bool] | None = None) -> list[Derived]:
         if t_ns - self._last_tf_ns < self.min_dt_ns:
+            return []
+        want_tf = wanted is None or wanted(TOPIC_TRANSFORMS)
+        want_scene = wanted is None or wanted(TOPIC_SCENE)
+        if not (want_tf or want_scene):
             return []
         t0 = time.perf_counter()
         try:
@@ -390,23 +289,18 @@ class FoxgloveRecording:
             return []
         if not isinstance(snap, dict):
             return []
+        out: list[Derived] = []
         with self._lock:
             frames = self._ensure()
             self._last_tf_ns = t_ns
-            out = [self._msg(TOPIC_TRANSFORMS, frames.transforms(snap, t_ns))]
+            tf = frames.transforms(snap, t_ns)  # also turns the rollers on: computed whoever listens
+            if want_tf:
+                out.append((TOPIC_TRANSFORMS, TRANSFORMS_SCHEMA, tf.SerializeToString()))
             sig = frames.signature(snap)
             due = t_ns - self._last_scene_ns >= self.scene_every_ns
-            if due or (sig != self._signature and t_ns - self._last_scene_ns >= 1_000_000_000):
+            if want_scene and (due or (sig != self._signature and t_ns - self._last_scene_ns >= 1_000_000_000)):
                 self._signature = sig
                 self._last_scene_ns = t_ns
-                out.append(self._msg(TOPIC_SCENE, frames.scene_update(snap, t_ns)))
+                out.append((TOPIC_SCENE, SCENE_SCHEMA, frames.scene_update(snap, t_ns).SerializeToString()))
         self.cost_s += time.perf_counter() - t0
         return out
-
-    def _msg(self, topic: str, msg: dict[str, Any]) -> tuple[str, str, dict[str, Any], bytes]:
-        name, schema = self._schemas[topic]
-        return topic, name, schema, _enc.encode(msg)
-
-
-def schema_bytes(schema: dict[str, Any]) -> bytes:
-    return json.dumps(schema).encode()
