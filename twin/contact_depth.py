@@ -143,6 +143,32 @@ def _deepest_on_rim(tri: np.ndarray, n: np.ndarray, radius: float) -> np.ndarray
     return np.where(hit, np.maximum(best, -s_n), best)
 
 
+def _may_reach_foam(surface: ShoeSurface, idx: np.ndarray, c: np.ndarray, n: np.ndarray, radius: float) -> np.ndarray:
+    """Those of the vertices `idx` that are, with the faces round them, in reach of the foam at some pose of a chunk
+    (face centres c (k, 3), normals n (k, 3)).
+
+    A face round vertex v lies within its longest edge e_v of v, so if v lies more than e_v behind
+    every pose's face, or more than e_v outside every pose's disc, nothing of those faces is in the
+    foam: v and its faces can go (about half of the vertices the ball round the chunk holds). Measured
+    from the chunk's mean face: a pose's depth and distance from the axis differ from the mean
+    face's by at most |c - c_mean| + |n - n_mean| |v - c_mean| (twice the second for the distance).
+    """
+    if len(idx) == 0:
+        return idx
+    mid, axis = c.mean(axis=0), n.mean(axis=0)
+    axis /= np.linalg.norm(axis)
+    shift = float(np.linalg.norm(c - mid, axis=1).max())
+    turn = float(np.linalg.norm(n - axis, axis=1).max())
+    v = surface.vertices[idx] - mid
+    along = v @ axis  # minus the depth past the mean face
+    lever = np.sqrt(np.einsum("mc,mc->m", v, v))
+    radial = np.sqrt(np.maximum(lever**2 - along**2, 0.0))
+    edge = surface.vertex_edge_m[idx] + 1e-9
+    ahead = -along + shift + turn * lever + edge > 0.0
+    inside = radial - shift - 2.0 * turn * lever <= radius + edge
+    return idx[ahead & inside]
+
+
 def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.ndarray) -> np.ndarray:
     """(N,) [m] how deep the shoe lies past the sponge's face within its disc, per shoe pose (N, 4, 4).
 
@@ -155,6 +181,7 @@ def sponge_depths(surface: ShoeSurface, sponge: ToolSurface, T_base_shoe: np.nda
     # a face with no corner this near the face's centre holds nothing in the foam
     for k, c, n, idx in near_chunks(surface, sponge.centre, sponge.axis, T, math.hypot(r, th)):
         out[k] = 0.0
+        idx = _may_reach_foam(surface, idx, c, n, r)
         if len(idx) == 0:
             continue
         depth, inside, radial2 = _in_disc(surface.vertices[idx], c, n, r)  # (k, M)

@@ -14,6 +14,7 @@ need fcl at all. PyBullet replays the real meshes afterwards (`twin.optimiser.ve
 from __future__ import annotations
 
 import bisect
+import itertools
 from dataclasses import dataclass
 
 import fcl
@@ -82,11 +83,19 @@ class Contact:
 
     def direction(self) -> np.ndarray:
         """Unit vector along which moving body a gets further from b."""
-        d = self.p_a - self.p_b
-        n = float(np.linalg.norm(d))
-        if n < 1e-9:
-            return np.zeros(3)
-        return d / n * (1.0 if self.distance >= 0 else -1.0)
+        return _directions(self.p_a[None], self.p_b[None], np.array([self.distance]))[0]
+
+
+def _directions(p_a: np.ndarray, p_b: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """(C, 3) `Contact.direction` of C contacts at once: unit p_a - p_b, turned where they penetrate, 0 where the
+    nearest points coincide."""
+    d = p_a - p_b
+    norm = np.sqrt(np.einsum("ci,ci->c", d, d))
+    sign = np.where(distance >= 0, 1.0, -1.0)
+    return np.where((norm >= 1e-9)[:, None], d * (sign / np.maximum(norm, 1e-9))[:, None], 0.0)
+
+
+_POSES = itertools.count()
 
 
 class BodyPoses:
@@ -94,6 +103,7 @@ class BodyPoses:
 
     def __init__(self, T: list[np.ndarray | None], bodies: list[Body]) -> None:
         self.T = T
+        self.token = next(_POSES)  # which poses a moved fcl object was last put at (`CollisionModel.distance`)
         self._bodies = bodies
         self._centres: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._rt: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -161,6 +171,7 @@ class CollisionModel:
         self.bodies: list[Body] = moving + static
         self.n_moving = len(moving)
         self._objects = [b.make_object() for b in self.bodies]
+        self._placed: list[tuple[int, int] | None] = [None] * len(self.bodies)  # (poses token, point) of each object
         self._static_R = np.array([b.T_parent_body[:3, :3] for b in static])
         self._static_p = np.array([b.T_parent_body[:3, 3] for b in static])
         half = []
@@ -176,13 +187,16 @@ class CollisionModel:
         self._static_half = np.array([b.half for b in static])
         self._static_box = np.array([b.kind == "box" for b in static])
         self.pairs = self._pairs()
+        self._pairs_for: dict[str, np.ndarray] = {}  # `pairs_for`, by working tool
         self._pair_bodies = [(int(a), int(b)) for a, b in self.pairs]  # python ints: the exact search's inner loop
         self._moves = [b.chain > 0 and k < self.n_moving for k, b in enumerate(self.bodies)]
+        self._chain = np.array([b.chain for b in self.bodies])  # (B,) the joints that move each body
         # every moving body's cover spheres padded to the most any has (its last one repeated: a least bound over
         # them is the same), so the bounds of many pairs go through one pass
         most = max(len(b.spheres) for b in moving)
         pad = np.stack([b.spheres[np.minimum(np.arange(most), len(b.spheres) - 1)] for b in moving])
-        self._cover_local, self._cover_r = np.ascontiguousarray(pad[:, :, :3]), pad[:, :, 3]
+        self._cover_local_t = np.ascontiguousarray(np.swapaxes(pad[:, :, :3], 1, 2))  # (B, 3, S) the centres
+        self._cover_r = pad[:, :, 3]
         self._cover_rmax = pad[:, :, 3].max(axis=1)
         self._req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._joint_ids = [robot.model.getJointId(n) for n in robot.joint_names]
@@ -212,13 +226,17 @@ class CollisionModel:
         shoe's own surface, `twin.optimiser.penetration`); the robot and the gripper must keep
         clear of the whole, unpressed tool, as the twin holds them (no felt gives way for them).
         """
-        name = f"tool:{working_tool}"
-        keep = []
-        for k, (a, b) in enumerate(self.pairs):
-            if self.bodies[a].name == "shoe" and self.bodies[b].name == name:
-                continue  # the intended contact
-            keep.append(k)
-        return np.asarray(keep, dtype=int)
+        pairs = self._pairs_for.get(working_tool)
+        if pairs is None:  # once a tool: every path on it asks (a loop over the pairs in Python)
+            name = f"tool:{working_tool}"
+            keep = []
+            for k, (a, b) in enumerate(self.pairs):
+                if self.bodies[a].name == "shoe" and self.bodies[b].name == name:
+                    continue  # the intended contact
+                keep.append(k)
+            pairs = self._pairs_for[working_tool] = np.asarray(keep, dtype=int)
+            pairs.flags.writeable = False
+        return pairs
 
     def pair_name(self, k: int) -> tuple[str, str]:
         """The two bodies' names."""
@@ -243,9 +261,6 @@ class CollisionModel:
         return BodyPoses(out, self.bodies)
 
     # ------------------------------------------------------------------ bounds
-    def _sphere_centres(self, poses: BodyPoses, body: int) -> tuple[np.ndarray, np.ndarray]:
-        return poses.centres(body)
-
     def _static_distances(self, c: np.ndarray, r: np.ndarray, statics: np.ndarray) -> np.ndarray:
         """(N, S, len(statics)) each cover sphere's (N, S, 3 centres, S radii) distance to each static body."""
         k = statics - self.n_moving
@@ -301,9 +316,14 @@ class CollisionModel:
         lo = np.empty((len(self.bodies), 3))
         hi = np.empty((len(self.bodies), 3))
         for k in range(self.n_moving):
-            c, r = self._sphere_centres(poses, k)
-            lo[k] = (c - r[None, :, None]).min(axis=(0, 1))
-            hi[k] = (c + r[None, :, None]).max(axis=(0, 1))
+            P = poses.T[k]
+            assert P is not None
+            spheres = self.bodies[k].spheres
+            c = P[:, :3, :3] @ spheres[:, :3].T + P[:, :3, 3:]  # (N, 3, S): the centres, a coordinate a row
+            r = spheres[:, 3]
+            for x in range(3):  # a coordinate at a time: numpy reduces a strided middle axis slowly
+                lo[k, x] = (c[:, x] - r).min()
+                hi[k, x] = (c[:, x] + r).max()
         lo[self.n_moving :] = self._static_lo
         hi[self.n_moving :] = self._static_hi
         return lo, hi
@@ -324,16 +344,14 @@ class CollisionModel:
     def distance(self, poses: BodyPoses, pair: int, i: int) -> Contact:
         """The exact distance (fcl) of pair `pair` at point `i`, with its nearest points."""
         a, b = self._pair_bodies[pair]
-        oa = self._objects[a]
-        if self._moves[a]:
-            R, t = poses.rotations_translations(a)
-            oa.setRotation(R[i])
-            oa.setTranslation(t[i])
-        ob = self._objects[b]
-        if self._moves[b]:
-            R, t = poses.rotations_translations(b)
-            ob.setRotation(R[i])
-            ob.setTranslation(t[i])
+        oa, ob = self._objects[a], self._objects[b]
+        at = (poses.token, i)
+        for body, obj in ((a, oa), (b, ob)):
+            if self._moves[body] and self._placed[body] != at:  # a body's pairs at a point come one after another
+                R, t = poses.rotations_translations(body)
+                obj.setRotation(R[i])
+                obj.setTranslation(t[i])
+                self._placed[body] = at
         res = fcl.DistanceResult()
         d = fcl.distance(oa, ob, self._req, res)
         pa, pb = res.nearest_points
@@ -344,14 +362,8 @@ class CollisionModel:
         if poses._stacked is None:
             T = np.stack(poses.T[: self.n_moving])  # (B, N, 4, 4)
             R = T[:, :, :3, :3]
-            c = np.empty((*T.shape[:2], self._cover_local.shape[1], 3))
-            loc = self._cover_local[:, None]  # (B, 1, S, 3)
-            for k in range(3):  # R @ centre + t by components (batched 3x3 products are slower)
-                o = R[:, :, k, 0, None] * loc[..., 0]
-                o += R[:, :, k, 1, None] * loc[..., 1]
-                o += R[:, :, k, 2, None] * loc[..., 2]
-                o += T[:, :, k, 3, None]
-                c[..., k] = o
+            c = R @ self._cover_local_t[:, None] + T[:, :, :3, 3:]  # (B, N, 3, S): batched 3 x 3 products
+            c = np.swapaxes(c, 2, 3)  # (B, N, S, 3), a view
             poses._stacked = (c, R)
         return poses._stacked
 
@@ -468,14 +480,15 @@ class CollisionModel:
         if not contacts:
             return np.zeros((0, 6))
         i = np.array([c.point for c in contacts])
-        n = np.array([c.direction() for c in contacts])
+        pa = np.array([c.p_a for c in contacts])
+        pb = np.array([c.p_b for c in contacts])
+        n = _directions(pa, pb, np.array([c.distance for c in contacts]))
         out = np.zeros((len(contacts), 6))
         cols = np.arange(6)[None, :]
-        for side, sign in ((0, 1.0), (1, -1.0)):
-            body = self.pairs[[c.pair for c in contacts], side]
-            chain = np.array([self.bodies[b].chain for b in body])
-            p = np.array([c.p_a if side == 0 else c.p_b for c in contacts])
-            a, o = frames.axes[i], frames.origins[i]
+        a, o = frames.axes[i], frames.origins[i]
+        pair = np.array([c.pair for c in contacts])
+        for side, sign, p in ((0, 1.0, pa), (1, -1.0, pb)):
+            chain = self._chain[self.pairs[pair, side]]
             t = np.cross(p[:, None, :] - o, n[:, None, :])
             g = np.einsum("cjk,cjk->cj", a, t) * (cols < chain[:, None])
             out += sign * g

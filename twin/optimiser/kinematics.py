@@ -47,6 +47,17 @@ def _rodrigues(axis: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + s[:, None, None] * K[None] + (1.0 - c)[:, None, None] * K2[None]
 
 
+def _times(cols: list[np.ndarray], v: np.ndarray) -> np.ndarray:
+    """(N, 3) R v for rotations given by their columns (three (N, 3) arrays) and a constant vector v (3,); the
+    zero components of v skipped (joint origins and axes mostly lie along one axis)."""
+    out = None
+    for k in range(3):
+        if v[k] != 0.0:
+            term = cols[k] * v[k]
+            out = term if out is None else out + term
+    return np.zeros_like(cols[0]) if out is None else out
+
+
 class ChainFrames:
     """Joint frames of N joint vectors: `R` (N, 7, 3, 3) and `p` (N, 7, 3), index 0 the base.
 
@@ -100,32 +111,45 @@ class BatchKinematics:
 
     # ------------------------------------------------------------------ forward
     def frames(self, q: np.ndarray) -> ChainFrames:
+        """Every joint frame at joint vectors q (N, 6).
+
+        Worked on the rotations' three columns as separate (N, 3) arrays: a coordinate axis's
+        joint only mixes two of them, and a product with a constant vector is three scaled
+        columns, so each step is a few whole-array operations (the optimiser calls this for
+        every trial step, on a few hundred points: the per-call overhead is what counts).
+        """
         q = np.atleast_2d(np.asarray(q, dtype=float))
         n = q.shape[0]
         R = np.empty((n, 7, 3, 3))
         p = np.empty((n, 7, 3))
+        axes = np.empty((n, 6, 3))
         R[:, 0] = np.eye(3)
         p[:, 0] = 0.0
-        axes = np.empty((n, 6, 3))
+        eye = np.eye(3)
+        cols = [np.broadcast_to(eye[:, k], (n, 3)) for k in range(3)]  # the columns of the previous link's R
+        cos, sin = np.cos(q), np.sin(q)
         for j in range(6):
-            Rprev = R[:, j]
-            p[:, j + 1] = p[:, j] + Rprev @ self._origins[j] if j else self._origins[j]
-            axes[:, j] = Rprev @ self._axes[j]
+            p[:, j + 1] = p[:, j] + _times(cols, self._origins[j])
             a = self._coord_axis[j]
             if a is None:
-                R[:, j + 1] = Rprev @ _rodrigues(self._axes[j], q[:, j])
-                continue
-            # R_prev @ Rot(axis a, q): mix the two columns across the axis
-            i, k = [(1, 2), (2, 0), (0, 1)][a]
-            c = np.cos(q[:, j])[:, None]
-            s_ = (np.sin(q[:, j]) * self._axis_sign[j])[:, None]
-            ci, ck = Rprev[:, :, i], Rprev[:, :, k]
-            R[:, j + 1, :, a] = Rprev[:, :, a]
-            R[:, j + 1, :, i] = c * ci + s_ * ck
-            R[:, j + 1, :, k] = c * ck - s_ * ci
+                axes[:, j] = _times(cols, self._axes[j])
+                Rj = np.stack(cols, axis=-1) @ _rodrigues(self._axes[j], q[:, j])
+                cols = [Rj[:, :, k] for k in range(3)]
+            else:
+                axes[:, j] = cols[a] * self._axis_sign[j]
+                i, k = [(1, 2), (2, 0), (0, 1)][a]  # R_prev @ Rot(axis a, q): mix the two columns across the axis
+                c = cos[:, j, None]
+                s_ = (sin[:, j] * self._axis_sign[j])[:, None]
+                ci, ck = cols[i], cols[k]
+                new = list(cols)
+                new[i] = c * ci + s_ * ck
+                new[k] = c * ck - s_ * ci
+                cols = new
+            for k in range(3):
+                R[:, j + 1, :, k] = cols[k]
         T = np.zeros((n, 4, 4))
         T[:, :3, :3] = R[:, 6] @ self._T_l6f[:3, :3]
-        T[:, :3, 3] = p[:, 6] + R[:, 6] @ self._T_l6f[:3, 3]
+        T[:, :3, 3] = p[:, 6] + _times(cols, self._T_l6f[:3, 3])
         T[:, 3, 3] = 1.0
         return ChainFrames(R, p, axes, T)
 
@@ -193,13 +217,19 @@ class BatchKinematics:
         else:
             t2 = -beta - ax if elbow == 0 else beta - ax
         t3 = (el if elbow == 0 else -el) - self._psi3
-        R03 = opw._rz(t1) @ opw._ry(t2 + t3)
-        M = np.swapaxes(R03, -1, -2) @ R
-        s5 = np.hypot(M[:, 0, 2], M[:, 1, 2])
+        # the wrist's rotation M = (Rz(t1) Ry(t2 + t3))^T R, only the entries the wrist angles take, by rows: the
+        # rows of Rz(t1)^T R mixed by Ry^T (two batched 3 x 3 products cost more than the whole of the rest)
+        c1, s1 = np.cos(t1)[:, None], np.sin(t1)[:, None]
+        c23, s23 = np.cos(t2 + t3)[:, None], np.sin(t2 + t3)[:, None]
+        a0 = c1 * R[:, 0] + s1 * R[:, 1]
+        a1 = c1 * R[:, 1] - s1 * R[:, 0]
+        m0 = c23 * a0 - s23 * R[:, 2]
+        m2 = s23 * a0 + c23 * R[:, 2]
+        s5 = np.hypot(m0[:, 2], a1[:, 2])
         singular = s5 < opw._SINGULAR_S5
-        t5 = np.arctan2(s5, M[:, 2, 2])
-        t4 = np.where(singular, 0.0, np.arctan2(M[:, 1, 2], M[:, 0, 2]))
-        t6 = np.where(singular, np.arctan2(M[:, 1, 0], M[:, 0, 0]), np.arctan2(M[:, 2, 1], -M[:, 2, 0]))
+        t5 = np.arctan2(s5, m2[:, 2])
+        t4 = np.where(singular, 0.0, np.arctan2(a1[:, 2], m0[:, 2]))
+        t6 = np.where(singular, np.arctan2(a1[:, 0], m0[:, 0]), np.arctan2(m2[:, 1], -m2[:, 0]))
         if flip:
             t4, t5, t6 = np.where(singular, t4, t4 + np.pi), -t5, np.where(singular, t6, t6 + np.pi)
         theta = np.stack([t1, t2, t3, t4, t5, t6], axis=-1)

@@ -34,6 +34,15 @@ contradict each other the iteration stops with residuals left; the path is then
 infeasible and the report names the point, the binding constraint and the terms that
 fight (`twin.optimiser.feasibility`).
 
+An evaluation of the criteria (the obstacles with fcl, the tool's depth) is what a path's
+time goes to, so a step is evaluated only where the model expects it to help: one the
+parameters' bounds bent uphill in the model is refused unevaluated and the damping raised;
+one whose predicted decrease is under `tolerance` of the cost ends the iteration (it has
+converged). Where a refused step ran into obstacles the state's model did not hold (further
+than `clearance_active` there), their curvature is added to the model for the next, more
+damped, try: the cost and its gradient stay eq. 4's, only the step's metric changes
+(`Solver._with_contacts_met`).
+
 A path denser than its obstacle samples (`obstacle_spacing_m`; `coarse_factor` points or
 more to each) is solved coarse to fine: the iteration first runs on those samples alone,
 each criterion weighed as on the whole path (k_motion / k between samples k points apart,
@@ -282,17 +291,17 @@ class Solver:
         Hd = np.zeros((n, r, r))
         Ho = np.zeros((max(n - 1, 0), r, r))
         grad = np.zeros((n, r))
-        AtA = np.einsum("nki,nkj->nij", A, A)
+        At = np.ascontiguousarray(np.swapaxes(A, 1, 2))  # batched products beat einsum's on (N, 6, r)
         if n > 1:
             dq = np.diff(q, axis=0)  # q_{i+1} - q_i
             cnt = np.full(n, 2.0)
             cnt[0] = cnt[-1] = 1.0
-            Hd += g.k_motion * cnt[:, None, None] * AtA
-            Ho -= g.k_motion * np.einsum("nki,nkj->nij", A[:-1], A[1:])
+            Hd += g.k_motion * cnt[:, None, None] * (At @ A)
+            Ho -= g.k_motion * (At[:-1] @ A[1:])
             e = np.zeros((n, 6))
             e[1:] += dq
             e[:-1] -= dq
-            grad += g.k_motion * np.einsum("nki,nk->ni", A, e)
+            grad += g.k_motion * (At @ e[:, :, None])[:, :, 0]
         # joint limits (eq. 5): residual eps - d, d/dq of the distance is +1 (lower) or -1 (upper)
         lo, hi = self._limit_residuals(q)
         for res, sign in ((lo, 1.0), (hi, -1.0)):
@@ -308,12 +317,13 @@ class Solver:
             row = np.einsum("nk,nki->ni", -st.manip_grad / g.manip_active, A) * act[:, None]
             Hd += g.k_manip * np.einsum("ni,nj->nij", row, row)
             grad += g.k_manip * rho[:, None] * row
-        # obstacles (eq. 4)
-        for c, dg in zip(st.contacts, st.contact_grads, strict=True):
-            rho = (g.clearance_active - c.distance) / g.clearance_active
-            row = -(dg @ A[c.point]) / g.clearance_active
-            Hd[c.point] += g.k_obstacle * np.outer(row, row)
-            grad[c.point] += g.k_obstacle * rho * row
+        # obstacles (eq. 4), all contacts at once (a point may hold several: its bodies' nearest)
+        if st.contacts:
+            at = np.array([c.point for c in st.contacts])
+            rho = (g.clearance_active - np.array([c.distance for c in st.contacts])) / g.clearance_active
+            row = -np.einsum("ck,cki->ci", np.asarray(st.contact_grads), A[at]) / g.clearance_active
+            np.add.at(Hd, at, g.k_obstacle * row[:, :, None] * row[:, None, :])
+            np.add.at(grad, at, g.k_obstacle * rho[:, None] * row)
         # the tool's depth: the shoe's deepest point pushed back out of the felt or the foam
         if st.depth is not None and np.any(st.depth.rho > 0.0):
             act = st.depth.rho > 0.0
@@ -446,6 +456,38 @@ class Solver:
         fine, more, _ = self._iterate(task, fine, branch, pairs, g.fine_iterations, lam)
         return fine, iters + more
 
+    def _with_contacts_met(self, task: PathTask, st: PathState, trial: PathState, Hd: np.ndarray) -> np.ndarray:
+        """Hd with the curvature of the obstacles a refused step brought within `clearance_active` from further away
+        at st: the step after is then held back from them.
+
+        Eq. 4's term of a contact is zero beyond `clearance_active`, so the model of st does not see
+        an obstacle a step runs into from there, and damping alone takes several refused steps to
+        shorten it enough (the hard felt's 300-point toe: four in a row, twice). Their distances and
+        gradients are measured at st and only their curvature is added (n^T J A of each, squared):
+        the cost and its gradient stay eq. 4's, so the iteration ends where it would; only the step's
+        metric changes.
+        """
+        if self.collision is None or st.frames is None:
+            return Hd
+        known = {(c.pair, c.point) for c in st.contacts}
+        met = sorted({(c.pair, c.point) for c in trial.contacts} - known)
+        if not met:
+            return Hd
+        at = np.array(sorted({i for _, i in met}))
+        sub = st.frames.subset(at)
+        poses = self.collision.body_poses(sub)
+        local = {int(i): k for k, i in enumerate(at)}
+        found = [self.collision.distance(poses, pair, local[i]) for pair, i in met]
+        grads = self.collision.gradients(sub, found)
+        g = self.gains
+        Hd = Hd.copy()
+        for (_, i), dg, c in zip(met, grads, found, strict=True):
+            if c.distance < g.clearance_active:
+                continue  # within reach at st already, but not its body's nearest: not eq. 4's term, left out
+            row = -(dg @ st.A[i]) / g.clearance_active
+            Hd[i] += g.k_obstacle * np.outer(row, row)
+        return Hd
+
     def _iterate(
         self, task: PathTask, st: PathState, branch: int, pairs: np.ndarray, max_iterations: int,
         lam: float = 1e-3,
@@ -461,6 +503,10 @@ class Solver:
             if float(np.abs(grad).max(initial=0.0)) < 1e-12:
                 break
             trial = None
+            # the least decrease the model must promise for a step to be tried, once the hard constraints hold (before,
+            # a refused step's larger damping may still find one: the one-sided residuals' model is pessimistic
+            # where a step ends a contact or a limit's term)
+            enough = g.tolerance * st.cost if self._hard_ok(st) else 0.0
             for _ in range(8):
                 try:
                     dx = self._solve_banded(Hd, Ho, -grad, lam)
@@ -475,14 +521,20 @@ class Solver:
                 s1[:, cols] = np.clip(st.s[:, cols] + dx, task.lower[cols], task.upper[cols])
                 within_cone(task, s1)
                 dx = s1[:, cols] - st.s[:, cols]
-                trial = self.evaluate(task, s1, branch, st.q, pairs, with_basis=False)
                 predicted = -float(np.sum(grad * dx)) - 0.5 * _quadratic(Hd, Ho, dx)
+                if 0.0 < predicted < enough:
+                    break  # less than the least decrease that goes on: the iteration has converged
+                # a step the bounds bent uphill in the model (the spray gun's stand-off and a felt contact's offset
+                # sit on them at many points) is refused whatever it costs: it is not evaluated
+                trial = self.evaluate(task, s1, branch, st.q, pairs, with_basis=False) if predicted > 0.0 else None
                 if (trial is not None and trial.cost < st.cost and predicted > 0.0
                         and self.complete(task, trial)):
                     rho = (st.cost - trial.cost) / predicted
                     lam *= max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3)  # Nielsen's update
                     nu = 2.0
                     break
+                if trial is not None:
+                    Hd = self._with_contacts_met(task, st, trial, Hd)
                 trial = None
                 lam *= nu
                 nu *= 2.0

@@ -45,10 +45,11 @@ def initial_parameters(task: PathTask) -> list[np.ndarray]:
     """Starting values (N, 7) of the free parameters to try."""
     n = len(task)
     out = []
+    least = minimal_roll(task.R_shoe_tool) if task.free[ROLL] else None  # (N,) the same for every choice
     for roll in task.roll_choices:
         s = np.zeros((n, N_PARAMS))
-        if task.free[ROLL]:
-            s[:, ROLL] = roll + minimal_roll(task.R_shoe_tool)
+        if least is not None:
+            s[:, ROLL] = roll + least
         else:
             s[:, ROLL] = roll
         if task.free[CONTACT]:
@@ -121,8 +122,8 @@ def seeds(
     n = len(task)
     idx = np.unique(np.linspace(0, n - 1, min(n, _SUBSAMPLE)).round().astype(int))
     params = initial_parameters(task)
-    sub = task.subset(idx)
-    T = np.concatenate([sub.flange_poses(s[idx])[0] for s in params])
+    every = task.subset(np.tile(idx, len(params)))  # the subsample once for each starting value: one batch
+    T = every.flange_poses(np.concatenate([s[idx] for s in params]))[0]
     sols = kin.ik_all(T).reshape(len(params), len(idx), 8, 6)
     cand = np.swapaxes(sols, 1, 2).reshape(-1, len(idx), 6)  # (params x branches, n, 6)
     alive = ~np.isnan(cand).any(axis=2).all(axis=1)

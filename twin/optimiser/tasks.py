@@ -206,6 +206,15 @@ def tool_contact(cell: Cell, tool: str, depth_m: float) -> ToolContact:
     )
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) a x b row by row, by components (np.cross's set-up costs more than the product on a few hundred rows)."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def _rot(axis: int, a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     n = a.shape[0]
@@ -213,6 +222,23 @@ def _rot(axis: int, a: np.ndarray) -> np.ndarray:
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
     R[:, axis, axis] = 1.0
     R[:, i, i], R[:, j, j], R[:, i, j], R[:, j, i] = c, c, -s, s
+    return R
+
+
+def _rz_rx_ry(psi: np.ndarray, alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) Rz(psi) Rx(alpha) Ry(beta) in closed form (three batched products cost more on every trial step)."""
+    cp, sp, ca, sa, cb, sb = np.cos(psi), np.sin(psi), np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    R = np.empty((len(psi), 3, 3))
+    # the columns of Rz Rx: (cp, sp, 0), (-sp ca, cp ca, sa), (sp sa, -cp sa, ca); then Ry mixes the first and last
+    R[:, 0, 0] = cp * cb - sp * sa * sb
+    R[:, 1, 0] = sp * cb + cp * sa * sb
+    R[:, 2, 0] = -ca * sb
+    R[:, 0, 1] = -sp * ca
+    R[:, 1, 1] = cp * ca
+    R[:, 2, 1] = sa
+    R[:, 0, 2] = cp * sb + sp * sa * cb
+    R[:, 1, 2] = sp * sb - cp * sa * cb
+    R[:, 2, 2] = ca * cb
     return R
 
 
@@ -262,7 +288,7 @@ class PathTask:
 
     def tool_rotation(self, s: np.ndarray) -> np.ndarray:
         """(N, 3, 3) the tool frame in the shoe with the free rotations applied."""
-        return self.R_shoe_tool @ _rot(2, s[:, ROLL]) @ _rot(0, s[:, TILT_X]) @ _rot(1, s[:, TILT_Y])
+        return self.R_shoe_tool @ _rz_rx_ry(s[:, ROLL], s[:, TILT_X], s[:, TILT_Y])
 
     def contact_frames(self, s: np.ndarray) -> np.ndarray:
         C = self.tool.frames(s[:, CONTACT])
@@ -288,25 +314,30 @@ class PathTask:
         return T_bs @ self.T_shoe_flange, C
 
     def twists(self, s: np.ndarray, T_base_flange: np.ndarray, C: np.ndarray) -> np.ndarray:
-        """(N, 6, 7) the flange's twist (v of its origin, omega; base frame) per unit of each parameter."""
+        """(N, 6, 7) the flange's twist (v of its origin, omega; base frame) per unit of each parameter.
+
+        The roll and the tilts turn the shoe about the contact point, about the contact frame's
+        axes Ry(-beta) Rx(-alpha) z, Ry(-beta) x and y (negated: the shoe turns, not the tool), in
+        closed form; the contact angle turns it about the roller's axis through its centre; the
+        offsets translate it with the contact.
+        """
         n = len(s)
         out = np.zeros((n, 6, N_PARAMS))
         pf = T_base_flange[:, :3, 3]
         Rc, pc = C[:, :3, :3], C[:, :3, 3]
-        ax = np.zeros((n, N_PARAMS, 3))
-        centre = np.zeros((n, N_PARAMS, 3))
+        ca, sa = np.cos(s[:, TILT_X]), np.sin(s[:, TILT_X])
+        cb, sb = np.cos(s[:, TILT_Y]), np.sin(s[:, TILT_Y])
+        x, y, z = Rc[:, :, 0], Rc[:, :, 1], Rc[:, :, 2]  # the contact frame's axes (N, 3)
+        turns = {ROLL: -((-sb * ca)[:, None] * x + sa[:, None] * y + (cb * ca)[:, None] * z),
+                 TILT_X: -(cb[:, None] * x + sb[:, None] * z),
+                 TILT_Y: -y}
+        lever = pf - pc
+        for k, w in turns.items():
+            out[:, 3:, k] = w
+            out[:, :3, k] = _cross(w, lever)
         if self.tool.is_roller:
-            ax[:, CONTACT] = self.tool.axis
-            centre[:, CONTACT] = self.tool.centre
-        Ryb = _rot(1, -s[:, TILT_Y])
-        Rxa = _rot(0, -s[:, TILT_X])
-        ax[:, ROLL] = -np.einsum("nij,nj->ni", Rc @ Ryb @ Rxa, np.tile([0.0, 0.0, 1.0], (n, 1)))
-        ax[:, TILT_X] = -np.einsum("nij,nj->ni", Rc @ Ryb, np.tile([1.0, 0.0, 0.0], (n, 1)))
-        ax[:, TILT_Y] = -Rc[:, :, 1]
-        for k in (ROLL, TILT_X, TILT_Y):
-            centre[:, k] = pc
-        out[:, :3, :] = np.cross(ax, pf[:, None, :] - centre).transpose(0, 2, 1)
-        out[:, 3:, :] = ax.transpose(0, 2, 1)
+            out[:, 3:, CONTACT] = self.tool.axis
+            out[:, :3, CONTACT] = _cross(np.broadcast_to(self.tool.axis, pf.shape), pf - self.tool.centre[None])
         out[:, :3, OFFSET_X:] = Rc  # the offsets translate the shoe with the contact
         return out
 
