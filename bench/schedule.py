@@ -15,6 +15,25 @@ and the storages the cell needs at a given throughput.
 4. Storages against throughput: classic-gloss pairs arriving at a steady rate with ample
    storages (the peak used), and the cell's shoes per hour with its 18 storages and with as
    many as it could use; and how slow the paths would have to be for 18 to suffice.
+5. A day in the plant (issue 17): three seeded days of config/day.toml's mix (seeds 1, 2, 3) at
+   80 shoes an hour for 2 hours, promises 0.4 h (rush 0.375 h) plus up to 0.25 h. Why: the cell
+   takes about 62-64 shoes an hour of this mix with its 18 storages (the storage study's
+   throughput at 80-90 shoes/h), and 80 is where 18 storages become the bottleneck, so queues
+   build over the two hours; every promise is one an empty cell keeps (the longest order, a
+   classic-gloss pair, takes about 21 min alone: the bench counts the orders an empty cell would
+   make late, and there are none), so what is late is late from the load, which is what a
+   scheduler can change. Measured when chosen (fifo / edd total lateness): 3.5 / 0.0, 54.6 / 46.2,
+   13.3 / 4.7 min; with day.toml's own promises (1.5 h) or at 70 shoes/h no rule is late at all.
+   Every policy side by side with the proven gaps (`study.compare_policies`, 10 s for a day, bounds
+   included), the dispatcher's re-solves on the first day, and the storage study (`study.py`).
+
+Aims of section 5 (issue 17): (a) optimised total lateness <= 0.7 x the better of fifo and edd on
+each day, or else the proven lateness bound above 0.7 x theirs (no schedule could do better; the
+figure's name says which); (b) optimised mean flow <= the better of theirs (+ 1 s of rounding);
+(c) each day's optimised result with its bounds in <= 10 s; (d) the dispatcher's first plan after
+a new order < 100 ms.
+
+    python bench/schedule.py --only day [--check]     runs section 5 alone
 """
 
 from __future__ import annotations
@@ -30,7 +49,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.aims import Figure, add_flags, finish  # noqa: E402
+from bench.aims import NAN, Figure, add_flags, finish  # noqa: E402
 from plant_bridge.scheduler import (  # noqa: E402
     CellDurations,
     Dispatcher,
@@ -42,10 +61,18 @@ from plant_bridge.scheduler import (  # noqa: E402
     schedule,
     validate,
 )
+from plant_bridge.scheduler.day import day_orders, load_day_mix  # noqa: E402
+from plant_bridge.scheduler.jobs import jobs_from_orders, library_resolver  # noqa: E402
 from plant_bridge.scheduler.objective import priority_lateness_s  # noqa: E402
 from plant_bridge.scheduler.samples import sample_jobs  # noqa: E402
 from plant_bridge.scheduler.state import CellSnapshot  # noqa: E402
-from twin.cell import Cell, Storage, load_cell  # noqa: E402
+from plant_bridge.scheduler.study import cell_with_storages, compare_policies, lateness, storage_study  # noqa: E402
+from twin.cell import Cell, default_config_dir, load_cell  # noqa: E402
+
+DAY_SEEDS = (1, 2, 3)
+DAY = {"shoes_per_hour": 80.0, "hours": 2.0, "normal_h": 0.4, "rush_h": 0.375}  # and spread_h below
+DAY_SPREAD_H = 0.25
+DAY_LIMIT_S = 10.0
 
 
 def _ms(xs: list[float]) -> dict[str, float]:
@@ -138,9 +165,7 @@ def resolve(cell: Cell, d: CellDurations, long_s: float) -> dict[str, Any]:
 
 def _with_storages(cell: Cell, n: int) -> Cell:
     """The cell with `n` storages: the real ones, then copies of their poses (for the study only)."""
-    base = list(cell.storages)
-    extra = [Storage(k + 1, base[k % len(base)].machine, base[k % len(base)].shoe_pose) for k in range(len(base), n)]
-    return dataclasses.replace(cell, storages=tuple(base[:n] + extra))
+    return cell_with_storages(cell, n)
 
 
 def storages_study(cell: Cell) -> dict[str, Any]:
@@ -186,17 +211,82 @@ def storages_study(cell: Cell) -> dict[str, Any]:
     return out
 
 
+def _empty_cell_late(orders: list[dict[str, Any]], cell: Cell, d: CellDurations) -> int:
+    """How many orders would be late even alone in an empty cell (their promise is shorter than they take)."""
+    resolve = library_resolver(cell)
+    n = 0
+    for o in orders:
+        jobs = jobs_from_orders([o], cell, resolve, d)
+        s = schedule(jobs, cell, "fifo", durations=d)
+        n += lateness(jobs, s.done_s).late_orders
+    return n
+
+
+def a_day(cell: Cell, d: CellDurations, quick: bool) -> dict[str, Any]:
+    """Section 5: the three loaded days, the dispatcher on the first, and the storage study."""
+    base = load_day_mix(default_config_dir(), cell)
+    days = []
+    for seed in DAY_SEEDS:
+        mix = base.with_(seed=seed, spread_h=DAY_SPREAD_H, **DAY)
+        orders = day_orders(mix)
+        jobs = jobs_from_orders(orders, cell, library_resolver(cell), d)
+        c = compare_policies(jobs, cell, durations=d, time_limit_s=DAY_LIMIT_S)
+        doc = c.to_json()
+        row: dict[str, Any] = {"seed": seed, "orders": c.orders, "shoes": c.shoes, "wall_s": round(c.wall_s, 2),
+                               "bounds": doc["bounds"], "empty_cell_late_orders": _empty_cell_late(orders, cell, d),
+                               "policies": {}}
+        for name, r in c.results.items():
+            row["policies"][name] = {
+                **r.lateness.to_json(), "mean_flow_s": round(r.schedule.mean_flow_s, 1),
+                "makespan_s": round(r.schedule.makespan_s, 1),
+                "throughput_per_hour": round(r.schedule.throughput_per_hour, 1),
+                "max_storages_used": r.schedule.max_storages_used, "gap_lateness": round(r.gap_lateness, 4),
+                "gap_flow": round(r.gap_flow, 4), "wall_s": round(r.wall_s, 2),
+                "valid": not validate(r.schedule, jobs, cell, check_max_wait=False)}
+        days.append(row)
+        print(f"-- day seed {seed}: {mix.shoes_per_hour:g} shoes/h for {mix.hours:g} h, {c.orders} orders, "
+              f"{c.shoes} shoes, {c.wall_s:.1f} s", flush=True)
+        print(c.table(), flush=True)
+        print(json.dumps(row), flush=True)
+    # the running dispatcher on the first day: every re-solve after an order arrives (first plan, whole)
+    mix = base.with_(seed=DAY_SEEDS[0], spread_h=DAY_SPREAD_H, **DAY)
+    if quick:
+        mix = mix.with_(hours=1.0)
+    jobs = jobs_from_orders(day_orders(mix), cell, library_resolver(cell), d)
+    disp = Dispatcher(cell, d, "optimised", background=False, time_limit_s=0.2)
+    r = run_dispatcher(disp, arrivals(jobs))
+    online_row = {"shoes": len(jobs), "hours": mix.hours, "decision": _ms(r.decisions_s),
+                  "resolve_first_plan": _ms([x["first_plan_s"] for x in r.solves if "first_plan_s" in x]),
+                  "resolve_whole": _ms([x["wall_s"] for x in r.solves]),
+                  "total_lateness_s": round(lateness(jobs, r.schedule.done_s).total_s, 1),
+                  "mean_flow_s": round(r.schedule.mean_flow_s, 1),
+                  "valid": not validate(r.schedule, jobs, cell, check_max_wait=False)}
+    print("-- the dispatcher on day 1:", json.dumps(online_row), flush=True)
+    print("-- the storage study", flush=True)
+    study = storage_study(cell, base, rates=(20.0, 40.0, 60.0, 80.0, 90.0) if quick else tuple(range(20, 91, 10)))
+    print(study.table(), flush=True)
+    return {"days": days, "dispatcher": online_row, "study": study.to_json()}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="10 and 30 pairs only, short solves")
     ap.add_argument("--time-limit", type=float, default=5.0, help="optimiser budget per batch [s]")
     ap.add_argument("--json", metavar="FILE", help="write every figure to FILE")
+    ap.add_argument("--only", choices=("day",), help="run one section alone: day = 5, a day in the plant")
     add_flags(ap)
     args = ap.parse_args()
     cell = load_cell()
     d = CellDurations(cell)
     print(f"duration model: {d.source}; weights {Weights()}", flush=True)
     report: dict[str, Any] = {}
+    if args.only == "day":
+        print("== a day in the plant", flush=True)
+        report["day"] = a_day(cell, d, args.quick)
+        if args.json:
+            Path(args.json).write_text(json.dumps(report, indent=1))
+        finish(day_figures(report["day"]), args)
+        return 0
     sizes = [10, 30] if args.quick else [10, 30, 100]
     print("== batches, the configured cell (paths at motion.path_speed)", flush=True)
     report["batches"] = batches(cell, d, sizes, args.time_limit, "config")
@@ -209,9 +299,11 @@ def main() -> int:
     report["resolve"] = resolve(cell, d, 5.0 if args.quick else 20.0)
     print("== storages against throughput", flush=True)
     report["storages"] = storages_study(cell)
+    print("== a day in the plant", flush=True)
+    report["day"] = a_day(cell, d, args.quick)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
-    finish(figures(report), args)
+    finish(figures(report) + day_figures(report["day"]), args)
     return 0
 
 
@@ -240,6 +332,44 @@ def figures(report: dict[str, Any]) -> list[Figure]:
                0.01),
         Figure("schedule", "every schedule valid", float(valid), "bool", "==", 1),
     ]
+
+
+def day_figures(day: dict[str, Any]) -> list[Figure]:
+    """Issue 17's aims on the loaded days (section 5), with fifo and edd as baselines."""
+    out: list[Figure] = []
+    valid = True
+    for row in day["days"]:
+        pol, seed = row["policies"], row["seed"]
+        opt = pol["optimised"]
+        best_rule = min(("fifo", "edd"), key=lambda p: (pol[p]["total_lateness_s"], p != "edd"))
+        rule_late = pol[best_rule]["total_lateness_s"] / 60
+        bound = row["bounds"]["total_lateness"]["bound"] / 60
+        if opt["total_lateness_s"] / 60 > 0.7 * rule_late and bound > 0.7 * rule_late:
+            out.append(Figure("schedule", f"day {seed}: PROVEN lateness bound > 0.7 x {best_rule}'s (none does better)",
+                              bound, "min", ">", 0.7 * rule_late, rule_late, best_rule))
+        else:
+            out.append(Figure("schedule", f"day {seed}: total lateness, optimised <= 0.7 x better rule",
+                              opt["total_lateness_s"] / 60, "min", "<=", 0.7 * rule_late, rule_late, best_rule))
+        flow_rule = min(("fifo", "edd"), key=lambda p: pol[p]["mean_flow_s"])
+        out.append(Figure("schedule", f"day {seed}: mean flow, optimised <= better rule (+1 s)", opt["mean_flow_s"],
+                          "s", "<=", pol[flow_rule]["mean_flow_s"] + 1.0, pol[flow_rule]["mean_flow_s"], flow_rule))
+        out.append(Figure("schedule", f"day {seed}: every policy and the bounds, wall", row["wall_s"], "s", "<=",
+                          DAY_LIMIT_S))
+        out.append(Figure("schedule", f"day {seed}: optimised proven gap, lateness", opt["gap_lateness"], "x", "info",
+                          baseline=pol["edd"]["gap_lateness"], baseline_name="edd"))
+        out.append(Figure("schedule", f"day {seed}: optimised proven gap, flow", opt["gap_flow"], "x", "info",
+                          baseline=pol["edd"]["gap_flow"], baseline_name="edd"))
+        out.append(Figure("schedule", f"day {seed}: orders an empty cell makes late", row["empty_cell_late_orders"],
+                          "orders", "info"))
+        valid = valid and all(p["valid"] for p in pol.values())
+    on = day["dispatcher"]
+    out.append(Figure("schedule", "day 1, dispatcher: re-solve after a new order, first plan (worst)",
+                      on["resolve_first_plan"].get("max_ms", NAN), "ms", "<", 100.0))
+    out.append(Figure("schedule", "every day schedule valid", float(valid and on["valid"]), "bool", "==", 1))
+    rate = day["study"]["bottleneck"]["rate_shoes_per_hour"]
+    out.append(Figure("schedule", "storage study: rate where 18 storages become the bottleneck",
+                      NAN if rate is None else rate, "shoes/h", "info"))
+    return out
 
 
 if __name__ == "__main__":

@@ -92,13 +92,17 @@ class ScheduledDispatcher(FirstComeDispatcher):
         self.clock_now = clock_now
         self.durations = CellDurations(cell)
         self.scheduler = Dispatcher(cell, self.durations, policy, background=True)
+        self.scheduler.on_plan = self._on_plan
+        # each look-ahead's finish of every order it covers whole [unix s] (`Forecast`), in the solver's thread
+        self.on_forecast: Callable[[dict[str, float]], None] | None = None
+        self._finished: dict[str, float] = {}  # shoe -> when it was back on the line [unix s]
         self.jobs: dict[str, Any] = {}
         self._resumed: set[str] = set()  # shoes whose interrupted visit the controller finishes by itself
 
     def _job(self, run: ShoeRun, steps: Sequence[Mapping[str, Any]], now: float) -> Any:
         job = job_from_steps(run.shoe_id, run.order_id, steps, self.cell, self.durations,
                              arrival_s=max(0.0, now - self.epoch), priority=run.priority, model=run.model,
-                             size_eu=run.size_eu)
+                             size_eu=run.size_eu, due_s=None if run.due is None else run.due - self.epoch)
         if len(job.visits) != len(run.visits):
             raise SchedulerError(f"{run.shoe_id}: the scheduler sees {len(job.visits)} visits, the compiled "
                                  f"work has {len(run.visits)}")
@@ -174,6 +178,7 @@ class ScheduledDispatcher(FirstComeDispatcher):
             except SchedulerError as e:
                 log.warning("scheduler: %s", e)
         if visit == len(job.visits) - 1:  # the shoe is back on the line: make room in the window
+            self._finished[run.shoe_id] = now
             del self.jobs[run.shoe_id]
             try:
                 self.scheduler.remove_job(run.shoe_id)  # finished: out of every later look-ahead
@@ -216,6 +221,30 @@ class ScheduledDispatcher(FirstComeDispatcher):
             now = self.clock_now() if self.clock_now is not None else self.epoch
         schedule = self.scheduler.plan_ahead(now - self.epoch)
         return {**schedule.to_json(), "origin": self.epoch + schedule.origin_s}
+
+    def forecast(self, plan: Any) -> dict[str, float]:
+        """When each order is done by `plan` [unix s]: the orders whose every shoe is finished or in the
+        look-ahead (an order with a shoe still in the backlog has no forecast yet)."""
+        waiting = {b[2].order_id for b in self._backlog}
+        finish: dict[str, float] = {}
+        planned = plan.timeline.shoes
+        for sid, job in list(self.jobs.items()):
+            sh = planned.get(sid)
+            if sh is None or sh.done is None:
+                waiting.add(job.order_id)
+                continue
+            finish[job.order_id] = max(finish.get(job.order_id, 0.0), self.epoch + sh.done)
+        open_orders = {j.order_id for j in self.jobs.values()} | waiting
+        self._finished = {s: at for s, at in self._finished.items() if s.rsplit("-", 1)[0] in open_orders}
+        for sid, at in self._finished.items():
+            oid = sid.rsplit("-", 1)[0]
+            if oid in finish:
+                finish[oid] = max(finish[oid], at)
+        return {o: f for o, f in finish.items() if o not in waiting}
+
+    def _on_plan(self, plan: Any) -> None:
+        if self.on_forecast is not None:
+            self.on_forecast(self.forecast(plan))
 
     def close(self) -> None:
         self.scheduler.close()

@@ -54,6 +54,7 @@ class Order(msgspec.Struct, frozen=True, forbid_unknown_fields=False):
     plan_text: str | None = None
     mesh: str | None = None
     priority: int = 0
+    due: float | None = None  # when the order is promised [unix s] (README "Due dates"); None: no promise
 
     def shoe_ids(self) -> list[str]:
         return [f"{self.order_id}-R", f"{self.order_id}-L"] if self.pair else [f"{self.order_id}-R"]
@@ -78,6 +79,8 @@ class OrderStatus(msgspec.Struct, frozen=True):
     plan: str | None = None
     plan_hash: str | None = None
     priority: int = 0
+    due: float | None = None  # the order's promise [unix s], as given
+    predicted_finish: float | None = None  # when the cell's schedule has it done [unix s] (null: not planned yet)
 
 
 class Event(msgspec.Struct, frozen=True):
@@ -133,6 +136,8 @@ def decode_order(payload: bytes) -> Order:
         raise OrderError("exactly one of `plan` (a library plan name) or `plan_text` must be given")
     if order.plan is not None and not order.plan.strip():
         raise OrderError("`plan` must name a plan of the cell's library")
+    if order.due is not None and (isinstance(order.due, bool) or not math.isfinite(order.due) or order.due <= 0):
+        raise OrderError(f"`due` must be the promised finish in unix seconds, got {order.due!r}")
     return order
 
 

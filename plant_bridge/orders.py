@@ -50,6 +50,7 @@ class OrderRecord:
     history: list[dict[str, Any]] = field(default_factory=list)
     entered: bool = False  # a shoe of this order has entered the cell
     seq: int = 0  # arrival order
+    predicted_finish: float | None = None  # the schedule's forecast [unix s] (`forecast.DueWatch`)
 
     def status(self, order_id: str, ts: float) -> OrderStatus:
         return OrderStatus(
@@ -61,6 +62,8 @@ class OrderRecord:
             plan=self.plan_name,
             plan_hash=self.plan_hash,
             priority=self.order.priority if self.order else 0,
+            due=self.order.due if self.order else None,
+            predicted_finish=None if self.state in TERMINAL_STATES else self.predicted_finish,
         )
 
 
@@ -106,6 +109,16 @@ class OrderBook:
             for k, v in fields.items():
                 setattr(rec, k, v)
         self.publish(order_id)
+
+    def set_forecast(self, order_id: str, finish: float | None) -> bool:
+        """The schedule's predicted finish of an order still to finish; published. False: no such order."""
+        with self.lock:
+            rec = self.records.get(order_id)
+            if rec is None or rec.state in TERMINAL_STATES:
+                return False
+            rec.predicted_finish = finish
+        self.publish(order_id)
+        return True
 
     def set_shoe(self, order_id: str, shoe: ShoeStatus, publish: bool = True) -> None:
         with self.lock:

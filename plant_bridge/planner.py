@@ -186,6 +186,7 @@ class Planner:
             runs.append(ShoeRun(shoe_id=shoe.shoe_id, order_id=order.order_id, side=shoe.side,
                                 model=order.shoe.model, size_eu=order.shoe.size_eu,
                                 visits=split_visits(shoe.actions), modules=modules, priority=order.priority,
+                                due=order.due,
                                 steps=_timed_steps(plan_steps, shoe, program),
                                 mesh=None if order.mesh is None else str(order.mesh)))
         return runs

@@ -24,6 +24,7 @@ from plant_bridge.devices.client import DeviceClient
 from plant_bridge.devices.plant import open_plant
 from plant_bridge.devices.sim.process import find_running_plant, retire
 from plant_bridge.dispatch import ScheduledDispatcher
+from plant_bridge.forecast import DueWatch
 from plant_bridge.keys import DEVICES, Keys
 from plant_bridge.messages import OrderError
 from plant_bridge.mirror import Mirror
@@ -168,6 +169,8 @@ class CellService:
             epoch = float(self.store.meta("epoch", 0.0)) or self.clock.now()
             self.store.set_meta("epoch", epoch)
             self.dispatcher = ScheduledDispatcher(cell, epoch, clock_now=self.clock.now)
+            self.due_watch = DueWatch(book, bus)
+            self.dispatcher.on_forecast = self.due_watch.update
             self.controller = Controller(cell, bus, book, self.state, gated, notify_twin=mirror.notify,
                                          store=self.store, calibration=self.calibration, dispatcher=self.dispatcher)
             self.operation = CellOperation(bus, self.state, gated, links=DEVICES)

@@ -49,6 +49,7 @@ class ShoeRun:
     modules: dict[str, str] = field(default_factory=dict)  # module name -> RAPID text
     steps: list[dict[str, Any]] = field(default_factory=list)  # the plan's steps (`plan show --json`)
     priority: int = 0
+    due: float | None = None  # the order's promised finish [unix s]
     mesh: str | None = None  # the customer's mesh file the programs were made for (None: the type's last)
     seq: int = 0
     next_visit: int = 0

@@ -21,7 +21,13 @@ from dataclasses import dataclass, field
 from ortools.sat.python import cp_model
 
 from plant_bridge.scheduler.durations import TRANSFER, CellDurations, storage_location, tool_location
-from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, arrival_groups, order_weights
+from plant_bridge.scheduler.objective import (
+    DEFAULT_WEIGHTS,
+    Weights,
+    arrival_groups,
+    flow_weights,
+    order_due,
+)
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.timeline import Operation
 
@@ -231,8 +237,8 @@ def solve_order(
         key, off = spec
         return start[key] + off if key is not None else off
 
-    wts = order_weights(jobs.values(), weights)
-    total_w = sum(wts[o] for o in {jobs[t.shoe].order_id for t in tasks}) or 1.0
+    fws = flow_weights(jobs.values(), weights)
+    total_w = sum(fws[o] for o in {jobs[t.shoe].order_id for t in tasks}) or 1.0
     stays: list[cp_model.IntervalVar] = []
     overs: list[cp_model.IntVar] = []
     by_shoe: dict[str, list[Task]] = {}
@@ -315,10 +321,19 @@ def solve_order(
             m.add_hint(mid, mid_v)
             m.add_hint(late, max(0, mid_v - min(oend[o] for o in lo)))
             lateness.append(late)
-    c = 2  # integer coefficients: weights are multiples of 1/2
+    tardy = []
+    for oid, due in order_due([jobs[sid] for sid in by_shoe]).items():
+        if oid not in order_end:
+            continue
+        tard = m.new_int_var(0, horizon + 1, f"t_{oid}")
+        m.add(tard >= order_end[oid] - rel(due))
+        m.add_hint(tard, max(0, oend[oid] - rel(due)))
+        tardy.append(tard)
+    c = 10  # integer coefficients: weights are multiples of 1/10
     obj = (round(c * weights.makespan * total_w) * cmax
-           + sum(round(c * wts[o]) * v for o, v in order_end.items())
+           + sum(round(c * fws[o]) * v for o, v in order_end.items())
            + round(c * weights.over_limit * total_w) * sum(overs)
+           + round(c * weights.tardiness * total_w) * sum(tardy)
            + round(c * weights.priority * total_w) * sum(lateness))
     m.minimize(obj)
     for k, v in start.items():

@@ -20,10 +20,11 @@ a parked shoe later resumes from that storage at the op it stopped at.
 from __future__ import annotations
 
 import gc
+import logging
 import os
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,12 +35,14 @@ from plant_bridge.scheduler.live import Action, LiveCell
 from plant_bridge.scheduler.lookahead import Plan, optimise
 from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights
 from plant_bridge.scheduler.result import Schedule
-from plant_bridge.scheduler.rules import Ranker
+from plant_bridge.scheduler.rules import BASELINES, Ranker
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.timeline import Operation, Timeline, lowest_storage, nearest_storage
 from twin.cell import Cell
 
 __all__ = ["Action", "Dispatcher", "DispatcherStats"]
+
+log = logging.getLogger(__name__)
 
 _EPS = 1e-6
 
@@ -56,8 +59,8 @@ class Dispatcher:
     def __init__(self, cell: Cell, durations: CellDurations | None = None, policy: str = "optimised", *,
                  time_limit_s: float = 1.0, background: bool = True, weights: Weights = DEFAULT_WEIGHTS,
                  workers: int | None = None, seed: int = 0) -> None:
-        if policy not in ("optimised", "fifo"):
-            raise SchedulerError(f"unknown policy {policy!r}; known: optimised, fifo")
+        if policy not in ("optimised", *BASELINES):
+            raise SchedulerError(f"unknown policy {policy!r}; known: optimised, {', '.join(BASELINES)}")
         self.cell = cell
         self.durations = durations or CellDurations(cell)
         self.policy = policy
@@ -67,6 +70,7 @@ class Dispatcher:
         self.workers = workers
         self.seed = seed
         self.stats = DispatcherStats()
+        self.on_plan: Callable[[Plan], None] | None = None  # each new look-ahead plan (in the solver's thread)
         self.wake_at_s: float | None = None  # when to ask again if next_action returned None
         self.live = LiveCell(cell)
         self._lock = self.live.lock
@@ -211,7 +215,7 @@ class Dispatcher:
                 self.wake_at_s = wait_until
                 return None
         if task is None:
-            ranker = Ranker(snap, "fifo" if self.policy == "fifo" else "fill-lpt")
+            ranker = Ranker(snap, self.policy if self.policy in BASELINES else "fill-lpt")
             task = ranker.choose(tl, pending)
             source = "rule"
             if task is None:
@@ -268,9 +272,15 @@ class Dispatcher:
 
         def publish(plan: Plan) -> None:
             with self._lock:
-                if self._epoch == epoch:
+                current = self._epoch == epoch
+                if current:
                     self._plan, self._plan_epoch = plan, epoch
             record.setdefault("first_plan_s", time.perf_counter() - t0)
+            if current and self.on_plan is not None:
+                try:
+                    self.on_plan(plan)
+                except Exception:  # noqa: BLE001 - a listener's failure must not stop the planning
+                    log.exception("scheduler: a plan listener failed")
 
         plan = optimise(snap, self.durations, time_limit_s=time_limit_s or self.time_limit_s, weights=self.weights,
                         hint=prev.order if prev is not None else None,

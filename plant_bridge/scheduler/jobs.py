@@ -71,7 +71,8 @@ class Visit:
 
 @dataclass(frozen=True)
 class ShoeJob:
-    """One shoe to finish. `priority`: higher is more urgent (0 normal, 1 and more rush)."""
+    """One shoe to finish. `priority`: higher is more urgent (0 normal, 1 and more rush); `due_s`: the
+    order's promised finish (both shoes of a pair back on the line)."""
 
     shoe_id: str
     order_id: str
@@ -81,6 +82,7 @@ class ShoeJob:
     model: str = "oxford"
     size_eu: float = 42.0
     plan: str = ""
+    due_s: float | None = None  # when the order is promised (same clock as `arrival_s`); None: no promise
 
     @cached_property
     def visits(self) -> tuple[Visit, ...]:
@@ -147,6 +149,7 @@ def job_from_steps(
     model: str = "oxford",
     size_eu: float = 42.0,
     plan: str = "",
+    due_s: float | None = None,
 ) -> ShoeJob:
     """A shoe job from a plan's JSON step dicts. Raises `BadOrder` on a step it cannot do."""
     ops: list[Op] = [Op("take", "take", place="transfer")]
@@ -179,10 +182,11 @@ def job_from_steps(
     except (ValueError, TypeError, KeyError) as e:
         raise BadOrder(order_id, str(e)) from None
     ops.append(Op("put", "put", place="transfer"))
-    return ShoeJob(shoe_id, order_id, float(arrival_s), int(priority), tuple(ops), model, float(size_eu), plan)
+    return ShoeJob(shoe_id, order_id, float(arrival_s), int(priority), tuple(ops), model, float(size_eu), plan,
+                   None if due_s is None else float(due_s))
 
 
-def _check_order(order: Mapping[str, Any], cell: Cell) -> tuple[str, str, float, float, int, bool]:
+def _check_order(order: Mapping[str, Any], cell: Cell) -> tuple[str, str, float, float, int, bool, float | None]:
     oid = order.get("order_id")
     if not isinstance(oid, str) or not ORDER_ID.fullmatch(oid):
         raise BadOrder(str(oid), "order_id must match [A-Za-z0-9._-]{1,64}")
@@ -198,8 +202,11 @@ def _check_order(order: Mapping[str, Any], cell: Cell) -> tuple[str, str, float,
         arrival = _num(order.get("arrival", 0.0), "arrival")
         prio_raw = order.get("priority", 0) or 0
         priority = int(_num(prio_raw, "priority"))
+        due = None if order.get("due") is None else _num(order.get("due"), "due")
     except ValueError as e:
         raise BadOrder(oid, str(e)) from None
+    if due is not None and due < arrival:
+        raise BadOrder(oid, f"due ({due:g} s) is before the order arrives ({arrival:g} s)")
     if not 35 <= size <= 48 or size * 2 != int(size * 2):
         raise BadOrder(oid, f"shoe.size_eu must be 35 to 48 in half sizes, not {size}")
     if arrival < 0:
@@ -209,7 +216,7 @@ def _check_order(order: Mapping[str, Any], cell: Cell) -> tuple[str, str, float,
     pair = order.get("pair", True)
     if not isinstance(pair, bool):
         raise BadOrder(oid, f"pair must be true or false, not {pair!r}")
-    return oid, model, size, arrival, priority, pair
+    return oid, model, size, arrival, priority, pair, due
 
 
 def jobs_from_orders(
@@ -229,7 +236,7 @@ def jobs_from_orders(
     for order in orders:
         if not isinstance(order, Mapping):
             raise BadOrder("?", f"an order must be a JSON object, not {type(order).__name__}")
-        oid, model, size, arrival, priority, pair = _check_order(order, cell)
+        oid, model, size, arrival, priority, pair, due = _check_order(order, cell)
         if oid in seen:
             raise BadOrder(oid, "appears twice")
         seen.add(oid)
@@ -237,7 +244,7 @@ def jobs_from_orders(
         plan = str(order.get("plan") or "(plan_text)")
         for side in ("R", "L") if pair else ("R",):
             jobs.append(job_from_steps(f"{oid}-{side}", oid, steps, cell, durations, arrival_s=arrival,
-                                       priority=priority, model=model, size_eu=size, plan=plan))
+                                       priority=priority, model=model, size_eu=size, plan=plan, due_s=due))
     return jobs
 
 

@@ -2,9 +2,11 @@
 
 `optimise` tries the greedy rules (and a previous plan, if given), keeps the best by J
 (`objective.py`), moves its stays to the storages that travel least, and hands it to
-CP-SAT as a warm start for the rest of the time budget; every candidate is re-timed
-exactly by `Timeline` before it is compared, so the answer is never worse than its
-hint. `fifo` is the plain first-come baseline.
+CP-SAT as a warm start for the rest of the time budget (a look-ahead of up to
+`CPSAT_MAX_TASKS` visits: the running cell's), or to the local search of `search.py` (a
+whole day); every candidate is re-timed exactly by `Timeline` before it is compared, so
+the answer is never worse than its hint. `fifo` is the plain first-come baseline, `edd`
+the earliest-due-date one.
 """
 
 from __future__ import annotations
@@ -15,21 +17,26 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from plant_bridge.scheduler.cpsat import solve_order, visit_times
+from plant_bridge.scheduler.cpsat import model_tasks, solve_order, visit_times
 from plant_bridge.scheduler.durations import CellDurations
 from plant_bridge.scheduler.errors import SchedulerError
 from plant_bridge.scheduler.jobs import ShoeJob
 from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, evaluate
 from plant_bridge.scheduler.result import Schedule
-from plant_bridge.scheduler.rules import Ranker, run_rule
+from plant_bridge.scheduler.rules import BASELINES, Ranker, run_rule
+from plant_bridge.scheduler.search import improve_order
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.storage import StorageOverflow, assign_storages
 from plant_bridge.scheduler.timeline import Timeline
 from twin.cell import Cell
 
-__all__ = ["Plan", "POLICIES", "optimise", "replay", "score", "schedule"]
+__all__ = ["Plan", "POLICIES", "CPSAT_MAX_TASKS", "optimise", "replay", "score", "schedule"]
 
-POLICIES = ("optimised", "fifo")
+POLICIES = ("optimised", "fifo", "edd")
+CPSAT_MAX_TASKS = 200  # beyond this many visits CP-SAT's model stops beating the rules in seconds
+# the rules' parameters tried: guards of the guarded SPT [s], the ATC's k
+_GUARDS_S = (300, 900, 1800)
+_ATC_K = (0.5, 2.0)
 
 
 @dataclass
@@ -101,7 +108,8 @@ def optimise(
     weights: Weights = DEFAULT_WEIGHTS,
     hint: Sequence[tuple[str, int]] | None = None,
     hint_storages: dict[tuple[str, int], int] | None = None,
-    rules: Sequence[str] = ("fill-lpt", "fill-spt", "lpt", "spt", "arrival"),
+    rules: Sequence[str] = ("fill-lpt", "fill-spt", "fill-edd", "fill-mdd", "mdd", "lpt", "spt", "arrival",
+                            *(f"gspt:{g}" for g in _GUARDS_S), *(f"atc:{k}" for k in _ATC_K)),
     use_cpsat: bool = True,
     workers: int | None = None,
     seed: int = 0,
@@ -124,7 +132,7 @@ def optimise(
 
     if hint is not None:
         offer(replay(snap, durations, hint, hint_storages), "previous plan")
-    for rule in (*rules, "fifo"):  # fifo too: the optimiser is never worse than the baseline
+    for rule in (*BASELINES, *rules):  # the baselines first: the optimiser is never worse than either
         if best is not None and ((stop is not None and stop.is_set()) or
                                  time.perf_counter() - t0 > 0.4 * time_limit_s):
             break
@@ -138,7 +146,14 @@ def optimise(
         pass
     left = time_limit_s - (time.perf_counter() - t0)
     info: dict[str, Any] = {}
-    if use_cpsat and left > 0.05 and not (stop is not None and stop.is_set()):
+    large = len(model_tasks(snap)) > CPSAT_MAX_TASKS
+    if large and left > 0.05 and not (stop is not None and stop.is_set()):
+        tl, _, counts = improve_order(snap, durations, best.timeline, weights, deadline=t0 + time_limit_s,
+                                      score=score, replay=lambda order: replay(snap, durations, order),
+                                      stop=stop, seed=seed)
+        info = {"search": counts}
+        offer(tl, best.source + " + local search", **info)
+    elif use_cpsat and left > 0.05 and not (stop is not None and stop.is_set()):
         res = solve_order(snap, durations, best.order, time_limit_s=left, weights=weights, workers=workers,
                           seed=seed, stop=stop, measured=visit_times(best.timeline.ops, durations))
         info = {"cpsat_status": res.status, "cpsat_objective": res.objective, "cpsat_bound": res.bound,
@@ -182,9 +197,9 @@ def schedule(
     snap = CellSnapshot.initial(jobs, avail, tools_unavailable)
     if not jobs:
         return Schedule((), (), 0.0, policy)
-    if policy == "fifo":
-        tl = run_rule(snap, d, "fifo")
-        return Schedule.from_timeline(tl, jobs, "fifo", {"objective": round(score(tl, weights), 3)})
+    if policy in BASELINES:
+        tl = run_rule(snap, d, policy)
+        return Schedule.from_timeline(tl, jobs, policy, {"objective": round(score(tl, weights), 3)})
     plan = optimise(snap, d, time_limit_s=time_limit_s, weights=weights, workers=workers, seed=seed)
     info = {"source": plan.source, "objective": round(plan.objective, 3), **plan.info}
     return Schedule.from_timeline(plan.timeline, jobs, "optimised", info)

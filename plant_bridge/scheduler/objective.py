@@ -1,14 +1,19 @@
 """What the optimiser minimises, the same for the exact timetable and the CP-SAT model.
 
-    J = makespan_weight * W * makespan + sum_o w_o * flow_o
+    J = makespan_weight * W * makespan + sum_o f_o * flow_o
         + over_limit_weight * W * (seconds of drying past the plans' limits)
+        + tardiness_weight * W * sum_o max(0, finish_o - due_o)      (the orders with a due date)
         + priority_weight * W * (seconds a priority order finishes after a normal order that
           arrived with it)
 
-with `w_o = 1 + rush_weight * priority` and `W = sum_o w_o`, so that J / W reads as a
-weighted mean flow time plus the makespan. A finish that suffers from a too-long wait
-weighs most, then the priority order, then time. Orders "arrive together" when their arrival
-times are equal to the tenth of a second.
+with `f_o = w_o = 1 + rush_weight * priority` and `W = sum_o f_o`, so that J / W reads as a
+(rush-weighted) mean flow time plus a fraction of the
+makespan. The order of what matters (issue 17): a finish that suffers from a too-long wait
+weighs most, then lateness (a second late on a promised order outweighs `tardiness_weight`
+seconds of everyone's mean flow; a rush order is urgent by its shorter promise), then the
+priority order, then the mean flow time, then the makespan (a second of mean flow weighs fifty
+of the makespan). Orders "arrive together" when their arrival times are equal to the tenth of
+a second.
 """
 
 from __future__ import annotations
@@ -18,25 +23,72 @@ from dataclasses import dataclass
 
 from plant_bridge.scheduler.jobs import ShoeJob
 
-__all__ = ["DEFAULT_WEIGHTS", "Weights", "evaluate", "order_weights", "arrival_groups", "priority_lateness_s"]
+__all__ = ["DEFAULT_WEIGHTS", "Weights", "evaluate", "order_weights", "arrival_groups", "priority_lateness_s",
+           "order_due", "order_finish", "tardiness_s", "flow_weights"]
 
 
 @dataclass(frozen=True)
 class Weights:
-    makespan: float = 1.0
+    makespan: float = 0.02
     rush: float = 4.0
     over_limit: float = 500.0
     priority: float = 10.0
+    tardiness: float = 20.0
 
 
 DEFAULT_WEIGHTS = Weights()
 
 
 def order_weights(jobs: Iterable[ShoeJob], w: Weights) -> dict[str, float]:
+    """Each order's urgency `w_o = 1 + rush * priority`: what a second of its lateness weighs."""
     out: dict[str, float] = {}
     for j in jobs:
         out[j.order_id] = max(out.get(j.order_id, 0.0), 1.0 + w.rush * max(j.priority, 0))
     return out
+
+
+def flow_weights(jobs: Iterable[ShoeJob], w: Weights) -> dict[str, float]:
+    """What a second of each order's flow time weighs: `w_o` (a rush order is wanted as soon as it can be,
+    whatever its promise)."""
+    return order_weights(jobs, w)
+
+
+def order_due(jobs: Iterable[ShoeJob]) -> dict[str, float]:
+    """Each order's due time (the earliest its shoes name), for the orders that have one."""
+    out: dict[str, float] = {}
+    for j in jobs:
+        if j.due_s is not None:
+            out[j.order_id] = min(out.get(j.order_id, j.due_s), j.due_s)
+    return out
+
+
+def order_finish(jobs: Iterable[ShoeJob], done: Mapping[str, float]) -> dict[str, float]:
+    """Each order's finish (its last shoe done), for the orders whose shoes are all done."""
+    finish: dict[str, float] = {}
+    missing: set[str] = set()
+    for j in jobs:
+        if j.shoe_id in done:
+            finish[j.order_id] = max(finish.get(j.order_id, done[j.shoe_id]), done[j.shoe_id])
+        else:
+            missing.add(j.order_id)
+    return {o: f for o, f in finish.items() if o not in missing}
+
+
+def tardiness_s(jobs: Iterable[ShoeJob], done: Mapping[str, float], weights: Weights | None = None,
+                unfinished_s: float | None = None) -> float:
+    """Total lateness: the sum over orders with a due date of max(0, finish - due) [s], each weighted
+    by `w_o` when `weights` is given. An unfinished order counts as finishing at `unfinished_s` (None:
+    it is left out)."""
+    jobs = list(jobs)
+    due = order_due(jobs)
+    finish = order_finish(jobs, done)
+    w = order_weights(jobs, weights) if weights is not None else {}
+    total = 0.0
+    for o, d in due.items():
+        f = finish.get(o, unfinished_s)
+        if f is not None:
+            total += w.get(o, 1.0) * max(0.0, f - d)
+    return total
 
 
 def arrival_groups(jobs: Iterable[ShoeJob]) -> list[list[tuple[int, list[str]]]]:
@@ -73,14 +125,16 @@ def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float
              overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> float:
     """J for a timetable: `done` shoe -> finish time, `end_s` its last operation's end."""
     jobs = list(jobs)
-    weights = order_weights(jobs, w)
-    total = sum(weights.values()) or 1.0
+    fw = flow_weights(jobs, w)
+    total = sum(fw.values()) or 1.0
     arrival: dict[str, float] = {}
     finish: dict[str, float] = {}
     for j in jobs:
         arrival[j.order_id] = min(arrival.get(j.order_id, j.arrival_s), j.arrival_s)
         f = done.get(j.shoe_id, end_s + unfinished_penalty_s)
         finish[j.order_id] = max(finish.get(j.order_id, f), f)
-    flow = sum(weights[o] * (finish[o] - arrival[o]) for o in finish)
+    flow = sum(fw[o] * (finish[o] - arrival[o]) for o in finish)
+    due = order_due(jobs)
+    late = sum(max(0.0, finish[o] - d) for o, d in due.items() if o in finish)
     return (w.makespan * total * (end_s - origin_s) + flow + w.over_limit * total * overflow_s
-            + w.priority * total * priority_lateness_s(jobs, done))
+            + w.tardiness * total * late + w.priority * total * priority_lateness_s(jobs, done))

@@ -2,11 +2,18 @@
 
 `fifo` is the plain first-come baseline: the shoe that became ready first (arrival or end
 of drying), in the order of the orders list, each put into the lowest-numbered free
-storage. The look-ahead rules keep the robot busy and prefer, among what can start now:
+storage. `edd` is the earliest-due-date baseline: of what can start now, the shoe whose
+order is due first (orders without a due date after, first come), puts into the nearest
+free storage. The look-ahead rules keep the robot busy and prefer, among what can start now:
 priority orders; shoes already in the cell (they free a storage and finish orders);
 then new shoes in a chosen order, `spt` (least drying and work first), `lpt` (most
-first) or `arrival`. The `fill-` variants start new shoes that need a storage while one
-is free and keep shoes that need none for when the storages are full. A normal order
+first), `arrival`, `edd` (due first) or `mdd` (the modified due date, for total lateness: the
+larger of the due date and the earliest the shoe could finish if started now, smallest first).
+`gspt` (guarded SPT) takes least work first, except that a shoe whose slack to its due date is
+under a guard (`gspt:600`, seconds) goes first by its due date; `atc` is the apparent tardiness
+cost (`atc:2`, its look-ahead k). The `fill-` variants start new shoes that need a storage
+while one is free and keep shoes that need none for when the storages are full. The due-date
+rules take an order's due date from `due` when given. A normal order
 does not finish before a priority order that arrived with it: its last task waits.
 Puts go to the nearest free storage. The rules are the dispatcher's fallback and the
 optimiser's starting points.
@@ -14,15 +21,19 @@ optimiser's starting points.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import math
+from collections.abc import Callable, Iterable, Mapping
 
 from plant_bridge.scheduler.durations import CellDurations
+from plant_bridge.scheduler.objective import order_due
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.timeline import Timeline, lowest_storage, nearest_storage
 
-__all__ = ["RULES", "Ranker", "run_rule", "shoe_order"]
+__all__ = ["RULES", "BASELINES", "Ranker", "run_rule", "shoe_order"]
 
-RULES = ("fifo", "spt", "lpt", "arrival", "fill-spt", "fill-lpt")
+RULES = ("fifo", "edd", "spt", "lpt", "arrival", "mdd", "atc", "fill-spt", "fill-lpt", "fill-edd", "fill-mdd",
+         "fill-atc", "gspt", "fill-gspt")
+BASELINES = ("fifo", "edd")  # the dispatch rules a plant would run without a look-ahead
 _EPS = 1e-6
 _LIMIT_MARGIN_S = 60.0  # a held-back shoe is released this long before its drying limit
 
@@ -36,14 +47,27 @@ def shoe_order(snap: CellSnapshot) -> dict[str, int]:
 class Ranker:
     """Ranks the tasks that could start next under one rule (smaller key first)."""
 
-    def __init__(self, snap: CellSnapshot, rule: str, *, priority_groups: bool = True) -> None:
+    def __init__(self, snap: CellSnapshot, rule: str, *, priority_groups: bool = True,
+                 due: Mapping[str, float] | None = None, atc_k: float = 2.0, guard_s: float = 900.0) -> None:
+        rule, _, param = rule.partition(":")  # "gspt:600": the rule's parameter (guard [s]; atc: k)
         if rule not in RULES:
             raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULES)}")
+        if param:
+            if rule.removeprefix("fill-") == "gspt":
+                guard_s = float(param)
+            elif rule.removeprefix("fill-") == "atc":
+                atc_k = float(param)
+            else:
+                raise ValueError(f"rule {rule!r} takes no parameter")
         self.rule = rule
-        self.priority_groups = priority_groups and rule != "fifo"
+        self.priority_groups = priority_groups and rule not in BASELINES
         self.fill = rule.startswith("fill-")
         self.order = rule.removeprefix("fill-")
         self.index = shoe_order(snap)
+        due = dict(order_due(s.job for s in snap.shoes)) if due is None else due
+        self.due = {s.shoe_id: due.get(s.job.order_id, math.inf) for s in snap.shoes}
+        self.atc_k = atc_k
+        self.guard_s = guard_s
         self.remaining: dict[str, list[float]] = {}  # shoe -> remaining drying and work from each task
         self.longest: dict[str, float] = {}  # shoe -> its work and every drying at its limit
         self.group: dict[str, tuple[int, int]] = {}  # shoe -> (arrival group, priority)
@@ -59,6 +83,8 @@ class Ranker:
             g = (round(st.job.arrival_s * 10), st.job.priority)
             self.group[st.shoe_id] = g
             self.ahead.setdefault(g, set()).add(st.shoe_id)
+        firsts = [r[0] for r in self.remaining.values() if r]
+        self.p_mean = max(1.0, sum(firsts) / len(firsts)) if firsts else 1.0  # a shoe's mean work and drying
         self.higher: dict[str, list[set[str]]] = {}  # shoe -> the unfinished shoes it must not finish before
         for sid, (g, p) in self.group.items():
             self.higher[sid] = [shoes for (g2, p2), shoes in self.ahead.items() if g2 == g and p2 > p]
@@ -90,13 +116,33 @@ class Ranker:
         if self.rule == "fifo":
             return (sh.ready, self.index[task.shoe])
         start = tl.start_s(task)
+        if self.rule == "edd":
+            if start > tl.t_robot + _EPS:
+                return (1.0, start, self.due[task.shoe], self.index[task.shoe])
+            return (0.0, self.due[task.shoe], sh.ready, self.index[task.shoe])
         prio = -float(sh.job.priority)
         if start > tl.t_robot + _EPS:
             return (1.0, start, prio, self.index[task.shoe])
         if task.pickup == "storage":
             return (0.0, prio, 0.0, sh.ready, self.index[task.shoe])
         rem = self.remaining[task.shoe][sh.next]
-        order = rem if self.order == "spt" else -rem if self.order == "lpt" else sh.arrival
+        if self.order == "spt":
+            order = rem
+        elif self.order == "lpt":
+            order = -rem
+        elif self.order == "edd":
+            order = self.due[task.shoe]
+        elif self.order == "mdd":
+            order = max(self.due[task.shoe], start + rem)
+        elif self.order == "gspt":  # guarded SPT: least work first, but a shoe short of slack goes by its due date
+            slack = self.due[task.shoe] - start - rem
+            order = self.due[task.shoe] - 1e9 if slack < self.guard_s else rem
+        elif self.order == "atc":  # apparent tardiness cost: short work first, the more so the less slack
+            p = max(rem, 1.0)
+            slack = max(0.0, self.due[task.shoe] - p - start)
+            order = -math.exp(-slack / (self.atc_k * self.p_mean)) / p
+        else:
+            order = sh.arrival
         klass = 1.0 if not self.fill or task.drop == "storage" else 2.0
         return (0.0, prio, klass, order, self.index[task.shoe])
 
@@ -121,11 +167,13 @@ class Ranker:
 
 
 def run_rule(snap: CellSnapshot, durations: CellDurations, rule: str, *, record: bool = True,
-             priority_groups: bool = True, stop: Callable[[], bool] | None = None) -> Timeline:
-    """Dispatch every task of the snapshot by one rule; returns the exact timeline."""
-    ranker = Ranker(snap, rule, priority_groups=priority_groups)
+             priority_groups: bool = True, stop: Callable[[], bool] | None = None,
+             due: Mapping[str, float] | None = None, atc_k: float = 2.0, guard_s: float = 900.0) -> Timeline:
+    """Dispatch every task of the snapshot by one rule; returns the exact timeline. `due`: order id ->
+    the due date the due-date rules go by (default: the orders' own)."""
+    ranker = Ranker(snap, rule, priority_groups=priority_groups, due=due, atc_k=atc_k, guard_s=guard_s)
     tl = Timeline(snap, durations, record=record)
-    picker = lowest_storage if rule == "fifo" else nearest_storage
+    picker = lowest_storage if ranker.rule == "fifo" else nearest_storage
     pending = tl.pending()
     while pending:
         if stop is not None and stop():
