@@ -7,6 +7,7 @@ state changing, Hold/Unhold with `--ui-control`, and leave a screenshot.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import time
 from pathlib import Path
@@ -68,7 +69,9 @@ def test_page_follows_a_simulated_run(tmp_path: Path) -> None:
             assert page.evaluate("() => window.cellPage.control") is True
             p0 = np.array(page.evaluate("() => window.cellPage.linkPosition('link_6')"))
 
-            mes.put(f"{PREFIX}/mes/orders/UI-1", json.dumps(order("UI-1")))
+            now = get_json(mes, f"{PREFIX}/twin/state")[0]["ts"]  # the cell's clock
+            due = now + 1.0  # a promise no schedule keeps: the page must show the order late
+            mes.put(f"{PREFIX}/mes/orders/UI-1", json.dumps(order("UI-1", due=due)))
             seen: list[str] = []
 
             def progressed(v: dict) -> bool:
@@ -86,6 +89,10 @@ def test_page_follows_a_simulated_run(tmp_path: Path) -> None:
             np.testing.assert_allclose(drawn, robot.link_transforms(twin_q)["link_6"][:3, 3], atol=1e-3)
             row = page.locator('tr[data-order-id="UI-1"]')
             assert row.get_attribute("data-state") in ("in_progress", "done")
+            # its promise, as given (UTC), and the schedule's forecast after it, marked late
+            assert row.locator("td.due").text_content() == dt.datetime.fromtimestamp(due, dt.UTC).strftime("%H:%M")
+            poll(page, "() => document.querySelector('tr[data-order-id=\"UI-1\"] td.finish').dataset.late",
+                 lambda v: v == "true", 30, 0.1)
 
             page.click("#btn-hold")
             poll(page, "() => document.querySelector('#packml').textContent", lambda s: s == "Held", 15)

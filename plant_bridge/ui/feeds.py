@@ -57,8 +57,8 @@ class ServiceFeed:
         changes it, as every put on `P/orders/<id>/status` does.
         """
         statuses = self.service.book.statuses()
-        token = hash(tuple((st.order_id, st.state, st.reason, tuple(st.shoes), st.plan, st.plan_hash, st.priority)
-                           for st in statuses))
+        token = hash(tuple((st.order_id, st.state, st.reason, tuple(st.shoes), st.plan, st.plan_hash, st.priority,
+                            st.due, st.predicted_finish) for st in statuses))
         return token, [msgspec.to_builtins(st) for st in statuses]
 
     def queue(self) -> list[QueuedShoe] | None:

@@ -212,8 +212,13 @@ function showOrders(orders) {
   $("#orders-count").textContent = `${orders.length}`;
   $("#orders tbody").innerHTML = orders.map((o) => {
     const shoes = (o.shoes || []).map((s) => `${esc(s.shoe_id.split("-").pop())}: ${esc(s.step || "–")}${s.storage ? "@" + s.storage : ""}`).join(", ");
+    // the promise against the schedule's forecast (a finished order: its finish, the status's time)
+    const finish = o.predicted_finish != null ? o.predicted_finish : (o.state === "done" ? o.ts : null);
+    const late = o.due != null && finish != null && finish > o.due;
+    const hm = (ts) => (ts != null ? fmtClock(ts).slice(11, 16) : "–");
     return `<tr data-order-id="${esc(o.order_id)}" data-state="${esc(o.state)}" title="${esc(o.reason || "")}">` +
-      `<td>${esc(o.order_id)}</td><td class="state st-${esc(o.state)}">${esc(o.state)}</td><td>${shoes}</td><td>${esc(o.plan || "")}</td></tr>`;
+      `<td>${esc(o.order_id)}</td><td class="state st-${esc(o.state)}">${esc(o.state)}</td><td>${shoes}</td><td>${esc(o.plan || "")}</td>` +
+      `<td class="due">${hm(o.due)}</td><td class="finish${late ? " late" : ""}" data-late="${late}">${hm(finish)}</td></tr>`;
   }).join("");
 }
 
