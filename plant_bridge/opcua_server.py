@@ -80,6 +80,7 @@ from plant_bridge.opcua_security import (
 )
 from plant_bridge.operation import CellOperation
 from plant_bridge.packml import ACTING_STATES, TRANSITIONS, PackmlError, PackmlState, parse_command
+from plant_bridge.tasks import cancel_and_wait
 from twin.state import TwinState
 
 __all__ = ["CellOpcUaServer", "PACKML_METHODS", "PACKML_BASE_OBJECT_TYPE"]
@@ -189,11 +190,7 @@ class CellOpcUaServer:
 
     async def stop(self) -> None:
         if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001
-                pass
+            await cancel_and_wait([self._task])
         if self.server is not None:
             try:
                 await self.server.stop()

@@ -26,6 +26,7 @@ from plant_bridge.errors import DeviceTimeout
 from plant_bridge.messages import decode_json
 from plant_bridge.packml import PackmlError, PackmlMachine, PackmlState, UnitMode, parse_command
 from plant_bridge.session import Bus, undeclare
+from plant_bridge.tasks import cancel_and_wait
 from twin.state import TwinState
 
 __all__ = ["CellOperation", "GatedDevices"]
@@ -112,11 +113,7 @@ class CellOperation:
     async def stop(self) -> None:
         undeclare(*self._subs)
         if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001
-                pass
+            await cancel_and_wait([self._task])
 
     # ------------------------------------------------------------------ commands
     def command(self, command: str | int, by: str = "operator") -> PackmlState:

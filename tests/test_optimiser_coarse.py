@@ -9,31 +9,20 @@ short in joint travel.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
+from tests.paths import resampled
 from twin.cell import Cell
 from twin.optimiser.collision import CollisionModel
 from twin.optimiser.optimise import PathOptimiser
 from twin.optimiser.penetration import ShoeSurface
 from twin.optimiser.redundancy import Gains
 from twin.optimiser.tasks import default_tilt_deg, path_task, pressing_depth_m, tool_contact
-from twin.paths import ProjectedPath
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import HOME_SEED
 from twin.templates import project_all
-
-
-def _resampled(path: ProjectedPath, n: int) -> ProjectedPath:
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path.points, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n)
-    p = np.column_stack([np.interp(t, s, path.points[:, k]) for k in range(3)])
-    nn = np.column_stack([np.interp(t, s, path.normals[:, k]) for k in range(3)])
-    nn /= np.linalg.norm(nn, axis=1)[:, None]
-    return replace(path, points=p, normals=nn, spacing=float(s[-1]) / (n - 1))
 
 
 @pytest.mark.parametrize(("tool", "force"), [("hard-brush", 40.0), ("sponge", None), ("spray-gun", None)])
@@ -43,7 +32,7 @@ def test_a_dense_path_solved_coarse_to_fine_passes_the_full_check_like_the_full_
 ) -> None:
     mesh = shoe_mesh(cell, "oxford", 42, "right")
     collision, surface = CollisionModel(cell, robot, mesh), ShoeSurface(mesh.vertices, mesh.faces)
-    toe = _resampled(project_all(cell, "oxford", 42, "right", names=["toe"])["toe"], points)
+    toe = resampled(project_all(cell, "oxford", 42, "right", names=["toe"])["toe"], points)
     task = path_task(cell, toe, tool_contact(cell, tool, pressing_depth_m(cell, tool, force)), "paper",
                      default_tilt_deg(cell, tool))
     coarse = PathOptimiser(robot, collision, Gains(coarse_factor=3), surface).optimise(task, "paper",

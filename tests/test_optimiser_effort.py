@@ -13,13 +13,12 @@ rotation in closed form.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import twin.contact_depth
+from tests.paths import resampled
 from twin.cell import Cell
 from twin.contact_depth import sponge_depths, tool_surface
 from twin.optimiser.collision import CollisionModel
@@ -27,7 +26,6 @@ from twin.optimiser.kinematics import BatchKinematics
 from twin.optimiser.optimise import PathOptimiser
 from twin.optimiser.penetration import ShoeSurface
 from twin.optimiser.tasks import _rot, default_tilt_deg, path_task, pressing_depth_m, tool_contact
-from twin.paths import ProjectedPath
 from twin.robot import Robot
 from twin.shoes import shoe_mesh
 from twin.taught import TaughtPositions
@@ -35,16 +33,6 @@ from twin.templates import project_all
 
 # (tool, force [N], the most evaluations of the criteria the 300-point toe may take)
 DENSE = [("hard-brush", 40.0, 12), ("soft-brush", 25.0, 6), ("sponge", None, 6), ("spray-gun", None, 16)]
-
-
-def _resampled(path: ProjectedPath, n: int) -> ProjectedPath:
-    """The path with n points evenly along its length (as `bench/optimise.py --dense` has it)."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path.points, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n)
-    p = np.column_stack([np.interp(t, s, path.points[:, k]) for k in range(3)])
-    nn = np.column_stack([np.interp(t, s, path.normals[:, k]) for k in range(3)])
-    nn /= np.linalg.norm(nn, axis=1)[:, None]
-    return replace(path, points=p, normals=nn, spacing=float(s[-1]) / (n - 1))
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +43,7 @@ def shoe(cell: Cell, robot: Robot) -> tuple[CollisionModel, ShoeSurface]:
 
 def _dense_solution(cell: Cell, robot: Robot, shoe: tuple[CollisionModel, ShoeSurface], tool: str,
                     force: float | None, counted: list[int] | None = None):  # noqa: ANN202 - a PathSolution
-    toe = _resampled(project_all(cell, "oxford", 42, "right", names=["toe"])["toe"], 300)
+    toe = resampled(project_all(cell, "oxford", 42, "right", names=["toe"])["toe"], 300)
     task = path_task(cell, toe, tool_contact(cell, tool, pressing_depth_m(cell, tool, force)), "paper",
                      default_tilt_deg(cell, tool))
     optimiser = PathOptimiser(robot, shoe[0], None, shoe[1])
