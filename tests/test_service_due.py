@@ -9,7 +9,6 @@ duration model does not know (README, "Due dates").
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -28,10 +27,9 @@ def test_rush_order_with_due_date_overtakes_and_late_order_is_announced(tmp_path
     try:
         wait_ready(svc, mes.session)
         ids = [f"N-{i}" for i in range(QUEUE)]
+        now = get_json(mes.session, f"{PREFIX}/twin/state")[0]["ts"]  # the cell's clock
         for oid in ids:
             mes.put(oid, order(oid))
-        time.sleep(1.0)
-        now = get_json(mes.session, f"{PREFIX}/twin/state")[0]["ts"]  # the cell's clock
         rush_due = now + 25 * 60.0
         late_due = now + 60.0  # a pair cannot be finished in a minute
         mes.put("RUSH", order("RUSH", priority=1, due=rush_due))
@@ -50,8 +48,12 @@ def test_rush_order_with_due_date_overtakes_and_late_order_is_announced(tmp_path
     done_ts = {oid: st["ts"] for oid, st in finals.items()}
     # the rush order, put after the whole queue, finishes before orders that came before it, and by its due time
     overtaken = [oid for oid in ids if done_ts[oid] > done_ts["RUSH"]]
-    timeline = {oid: [(st["state"], round((st["ts"] - now) / 60, 1)) for st in sts] for oid, sts in statuses.items()}
-    assert len(overtaken) >= QUEUE // 2, "\n".join(f"{k}: {v}" for k, v in timeline.items())
+    def first(sts: list[dict], state: str) -> float | None:
+        return next((round((st["ts"] - now) / 60, 1) for st in sts if st["state"] == state), None)
+
+    timeline = {oid: (first(sts, "planned"), first(sts, "in_progress"), first(sts, "done"))
+                for oid, sts in statuses.items()}  # minutes after the rush order: planned, entered, done
+    assert len(overtaken) >= QUEUE // 2, timeline
     # its statuses carried its due date and, before it was done, the schedule's forecast
     assert all(st["due"] == pytest.approx(rush_due) for st in statuses["RUSH"])
     forecasts = [st["predicted_finish"] for st in statuses["RUSH"] if st["state"] != "done"]

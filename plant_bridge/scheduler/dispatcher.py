@@ -47,6 +47,12 @@ log = logging.getLogger(__name__)
 _EPS = 1e-6
 
 
+def _covers(plan: Plan, shoes: Iterable[str]) -> bool:
+    """Whether the plan has every one of these shoes (a plan holds every task of the shoes it was made for)."""
+    planned = {k[0] for k in plan.order}
+    return all(s in planned for s in shoes)
+
+
 @dataclass
 class DispatcherStats:
     decisions_s: list[float] = field(default_factory=list)  # wall time of every next_action
@@ -208,6 +214,8 @@ class Dispatcher:
         source = "rule"
         storage: int | None = None
         plan = self._plan if self.policy == "optimised" else None
+        if plan is not None and self._plan_epoch != self._epoch and not _covers(plan, pending):
+            plan = None  # a shoe came after the plan was made: the rule decides until the next plan has it
         if plan is not None:
             task, storage, wait_until = self._from_plan(tl, plan, now_s)
             source = "plan"

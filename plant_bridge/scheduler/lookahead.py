@@ -132,9 +132,12 @@ def optimise(
 
     if hint is not None:
         offer(replay(snap, durations, hint, hint_storages), "previous plan")
-    for rule in (*BASELINES, *rules):  # the baselines first: the optimiser is never worse than either
-        if best is not None and ((stop is not None and stop.is_set()) or
-                                 time.perf_counter() - t0 > 0.4 * time_limit_s):
+    # the look-ahead's first rule (the plan a running cell follows at once), then the baselines whatever
+    # the budget (the optimiser is never worse than either), then the other rules while time allows
+    first_rules = [*rules[:1], *BASELINES]
+    for n, rule in enumerate([*first_rules, *rules[1:]]):
+        if n >= len(first_rules) and best is not None and ((stop is not None and stop.is_set()) or
+                                                           time.perf_counter() - t0 > 0.4 * time_limit_s):
             break
         offer(run_rule(snap, durations, rule, priority_groups=weights.priority > 0), f"rule {rule}")
     assert best is not None, "at least one rule or a hint is needed"

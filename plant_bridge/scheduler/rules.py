@@ -11,10 +11,10 @@ first), `arrival`, `edd` (due first) or `mdd` (the modified due date, for total 
 larger of the due date and the earliest the shoe could finish if started now, smallest first).
 `gspt` (guarded SPT) takes least work first, except that a shoe whose slack to its due date is
 under a guard (`gspt:600`, seconds) goes first by its due date; `atc` is the apparent tardiness
-cost (`atc:2`, its look-ahead k). The `fill-` variants start new shoes that need a storage
-while one is free and keep shoes that need none for when the storages are full. The due-date
-rules take an order's due date from `due` when given. A normal order
-does not finish before a priority order that arrived with it: its last task waits.
+cost (`atc:2`, its look-ahead k). The `fill-` variants
+start new shoes that need a storage while one is free and keep shoes that need none for when the
+storages are full. The due-date rules take an order's due date from `due` when given. A normal
+order does not finish before a priority order that arrived with it: its last task waits.
 Puts go to the nearest free storage. The rules are the dispatcher's fallback and the
 optimiser's starting points.
 """
