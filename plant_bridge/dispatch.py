@@ -95,7 +95,7 @@ class ScheduledDispatcher(FirstComeDispatcher):
         self.scheduler.on_plan = self._on_plan
         # each look-ahead's finish of every order it covers whole [unix s] (`Forecast`), in the solver's thread
         self.on_forecast: Callable[[dict[str, float]], None] | None = None
-        self._finished: dict[str, float] = {}  # shoe -> when it was back on the line [unix s]
+        self._finished: dict[str, tuple[str, float]] = {}  # shoe -> (its order, when back on the line [unix s])
         self.jobs: dict[str, Any] = {}
         self._resumed: set[str] = set()  # shoes whose interrupted visit the controller finishes by itself
 
@@ -178,7 +178,7 @@ class ScheduledDispatcher(FirstComeDispatcher):
             except SchedulerError as e:
                 log.warning("scheduler: %s", e)
         if visit == len(job.visits) - 1:  # the shoe is back on the line: make room in the window
-            self._finished[run.shoe_id] = now
+            self._finished[run.shoe_id] = (run.order_id, now)
             del self.jobs[run.shoe_id]
             try:
                 self.scheduler.remove_job(run.shoe_id)  # finished: out of every later look-ahead
@@ -235,9 +235,8 @@ class ScheduledDispatcher(FirstComeDispatcher):
                 continue
             finish[job.order_id] = max(finish.get(job.order_id, 0.0), self.epoch + sh.done)
         open_orders = {j.order_id for j in self.jobs.values()} | waiting
-        self._finished = {s: at for s, at in self._finished.items() if s.rsplit("-", 1)[0] in open_orders}
-        for sid, at in self._finished.items():
-            oid = sid.rsplit("-", 1)[0]
+        self._finished = {s: (oid, at) for s, (oid, at) in self._finished.items() if oid in open_orders}
+        for oid, at in self._finished.values():
             if oid in finish:
                 finish[oid] = max(finish[oid], at)
         return {o: f for o, f in finish.items() if o not in waiting}

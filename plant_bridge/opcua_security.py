@@ -358,6 +358,10 @@ class TrustListValidator:
         self.refused = 0
 
     async def __call__(self, cert: x509.Certificate, app_description: ua.ApplicationDescription) -> None:
+        self.pki.create()
+        if not any(p.is_file() for p in self.pki.trusted.iterdir()):  # asyncua's store cannot be empty
+            self.reject(cert, f"nothing in {self.pki.trusted} is trusted yet")
+            raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
         await self.store.load()
         try:
             await self.validator.validate(cert, app_description)

@@ -25,8 +25,8 @@ from plant_bridge.scheduler.objective import (
     DEFAULT_WEIGHTS,
     Weights,
     arrival_groups,
-    flow_weights,
     order_due,
+    order_weights,
 )
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.timeline import Operation
@@ -237,7 +237,7 @@ def solve_order(
         key, off = spec
         return start[key] + off if key is not None else off
 
-    fws = flow_weights(jobs.values(), weights)
+    fws = order_weights(jobs.values(), weights)
     total_w = sum(fws[o] for o in {jobs[t.shoe].order_id for t in tasks}) or 1.0
     stays: list[cp_model.IntervalVar] = []
     overs: list[cp_model.IntVar] = []

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from plant_bridge.scheduler.jobs import ShoeJob
 
 __all__ = ["DEFAULT_WEIGHTS", "Weights", "evaluate", "order_weights", "arrival_groups", "priority_lateness_s",
-           "order_due", "order_finish", "tardiness_s", "flow_weights"]
+           "order_due", "order_finish", "tardiness_s"]
 
 
 @dataclass(frozen=True)
@@ -40,17 +40,12 @@ DEFAULT_WEIGHTS = Weights()
 
 
 def order_weights(jobs: Iterable[ShoeJob], w: Weights) -> dict[str, float]:
-    """Each order's urgency `w_o = 1 + rush * priority`: what a second of its lateness weighs."""
+    """Each order's urgency `w_o = 1 + rush * priority`: what a second of its flow time weighs (a rush order is
+    wanted as soon as it can be, whatever its promise)."""
     out: dict[str, float] = {}
     for j in jobs:
         out[j.order_id] = max(out.get(j.order_id, 0.0), 1.0 + w.rush * max(j.priority, 0))
     return out
-
-
-def flow_weights(jobs: Iterable[ShoeJob], w: Weights) -> dict[str, float]:
-    """What a second of each order's flow time weighs: `w_o` (a rush order is wanted as soon as it can be,
-    whatever its promise)."""
-    return order_weights(jobs, w)
 
 
 def order_due(jobs: Iterable[ShoeJob]) -> dict[str, float]:
@@ -125,7 +120,7 @@ def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float
              overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> float:
     """J for a timetable: `done` shoe -> finish time, `end_s` its last operation's end."""
     jobs = list(jobs)
-    fw = flow_weights(jobs, w)
+    fw = order_weights(jobs, w)
     total = sum(fw.values()) or 1.0
     arrival: dict[str, float] = {}
     finish: dict[str, float] = {}

@@ -34,7 +34,7 @@ from ortools.sat.python import cp_model
 from plant_bridge.scheduler.bounds import visit_min_s
 from plant_bridge.scheduler.durations import TRANSFER, CellDurations, storage_location
 from plant_bridge.scheduler.jobs import ShoeJob
-from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, flow_weights, order_due
+from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, order_due, order_weights
 
 __all__ = ["RelaxedBound", "relaxed_bound", "OBJECTIVES", "gap"]
 
@@ -139,7 +139,7 @@ def relaxed_bound(jobs: Sequence[ShoeJob], d: CellDurations, storages: Iterable[
         m.add(t >= order_end[oid] - _ceil(dd - origin))
         tard[oid] = t
     # the objective, and how its value reads in seconds (offsets are the constants J adds)
-    fw = flow_weights(jobs, weights)
+    fw = order_weights(jobs, weights)
     total_w = sum(fw.values()) or 1.0
     scale = 10  # integer coefficients, rounded down (a bound must never weigh more than J does)
     offset = 0.0

@@ -13,7 +13,7 @@ larger of the due date and the earliest the shoe could finish if started now, sm
 under a guard (`gspt:600`, seconds) goes first by its due date; `atc` is the apparent tardiness
 cost (`atc:2`, its look-ahead k). The `fill-` variants
 start new shoes that need a storage while one is free and keep shoes that need none for when the
-storages are full. The due-date rules take an order's due date from `due` when given. A normal
+storages are full. A normal
 order does not finish before a priority order that arrived with it: its last task waits.
 Puts go to the nearest free storage. The rules are the dispatcher's fallback and the
 optimiser's starting points.
@@ -22,7 +22,7 @@ optimiser's starting points.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 
 from plant_bridge.scheduler.durations import CellDurations
 from plant_bridge.scheduler.objective import order_due
@@ -47,9 +47,9 @@ def shoe_order(snap: CellSnapshot) -> dict[str, int]:
 class Ranker:
     """Ranks the tasks that could start next under one rule (smaller key first)."""
 
-    def __init__(self, snap: CellSnapshot, rule: str, *, priority_groups: bool = True,
-                 due: Mapping[str, float] | None = None, atc_k: float = 2.0, guard_s: float = 900.0) -> None:
+    def __init__(self, snap: CellSnapshot, rule: str, *, priority_groups: bool = True) -> None:
         rule, _, param = rule.partition(":")  # "gspt:600": the rule's parameter (guard [s]; atc: k)
+        atc_k, guard_s = 2.0, 900.0
         if rule not in RULES:
             raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULES)}")
         if param:
@@ -64,7 +64,7 @@ class Ranker:
         self.fill = rule.startswith("fill-")
         self.order = rule.removeprefix("fill-")
         self.index = shoe_order(snap)
-        due = dict(order_due(s.job for s in snap.shoes)) if due is None else due
+        due = order_due(s.job for s in snap.shoes)
         self.due = {s.shoe_id: due.get(s.job.order_id, math.inf) for s in snap.shoes}
         self.atc_k = atc_k
         self.guard_s = guard_s
@@ -167,11 +167,9 @@ class Ranker:
 
 
 def run_rule(snap: CellSnapshot, durations: CellDurations, rule: str, *, record: bool = True,
-             priority_groups: bool = True, stop: Callable[[], bool] | None = None,
-             due: Mapping[str, float] | None = None, atc_k: float = 2.0, guard_s: float = 900.0) -> Timeline:
-    """Dispatch every task of the snapshot by one rule; returns the exact timeline. `due`: order id ->
-    the due date the due-date rules go by (default: the orders' own)."""
-    ranker = Ranker(snap, rule, priority_groups=priority_groups, due=due, atc_k=atc_k, guard_s=guard_s)
+             priority_groups: bool = True, stop: Callable[[], bool] | None = None) -> Timeline:
+    """Dispatch every task of the snapshot by one rule (`name` or `name:parameter`); returns the exact timeline."""
+    ranker = Ranker(snap, rule, priority_groups=priority_groups)
     tl = Timeline(snap, durations, record=record)
     picker = lowest_storage if ranker.rule == "fifo" else nearest_storage
     pending = tl.pending()

@@ -41,11 +41,14 @@ def improve_order(snap: CellSnapshot, durations: CellDurations, start: Timeline,
     best_tl, best_j = start, score(start, weights)
     order = list(start.sequence)
     tried = kept = 0
+
+    def lateness(tl: Timeline) -> dict[str, float]:
+        finish = order_finish(jobs, {sid: sh.done for sid, sh in tl.shoes.items() if sh.done is not None})
+        return {o: finish[o] - d for o, d in due.items() if o in finish and finish[o] > d}
+
+    late = lateness(best_tl)  # of the best order: it changes only when a move is kept
     while time.perf_counter() < deadline and not (stop is not None and stop.is_set()) and len(order) > 1:
         tried += 1
-        done = {sid: sh.done for sid, sh in best_tl.shoes.items() if sh.done is not None}
-        finish = order_finish(jobs, done)
-        late = {o: finish[o] - d for o, d in due.items() if o in finish and finish[o] > d}
         cand = list(order)
         if late and rng.random() < 0.8:
             o = rng.choices(list(late), weights=list(late.values()))[0]
@@ -69,6 +72,7 @@ def improve_order(snap: CellSnapshot, durations: CellDurations, start: Timeline,
         j = score(tl, weights)
         if j < best_j - 1e-6:
             best_tl, best_j, order = tl, j, list(tl.sequence)
+            late = lateness(tl)
             kept += 1
             if on_better is not None:
                 on_better(tl, j)

@@ -101,20 +101,6 @@ class _Pinned:
             raise ua.UaStatusCodeError(ua.StatusCodes.BadCertificateUntrusted)
 
 
-class _TrustList(TrustListValidator):
-    """The trust list decides; an empty one trusts nobody (the refused certificate is filed in `rejected/`)."""
-
-    def __init__(self, pki: Pki) -> None:
-        super().__init__(pki, peer="server")
-
-    async def __call__(self, cert: Any, app: Any) -> None:
-        self.pki.create()
-        if not any(p.is_file() for p in self.pki.trusted.iterdir()):
-            self.reject(cert, f"nothing in {self.pki.trusted} is trusted yet")
-            raise ua.UaStatusCodeError(ua.StatusCodes.BadCertificateUntrusted)
-        await super().__call__(cert, app)
-
-
 class OpcUaAdapter(LinkedDevice):
     def __init__(self, bus: Bus, config: OpcUaDeviceConfig, timing: BridgeTiming) -> None:
         super().__init__(bus, timing, config.endpoint)
@@ -181,7 +167,7 @@ class OpcUaAdapter(LinkedDevice):
             else ua.MessageSecurityMode.Sign
         pinned = cfg.server_certificate
         client.certificate_validator = _Pinned(pinned, self.name) if pinned is not None \
-            else _TrustList(pki)
+            else TrustListValidator(pki, peer="server")
         await client.set_security(SecurityPolicyBasic256Sha256, str(cert), str(key),
                                   server_certificate=str(pinned) if pinned is not None else None, mode=mode)
         if cfg.user:
