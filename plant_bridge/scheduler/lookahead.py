@@ -3,9 +3,10 @@
 `optimise` tries the greedy rules (and a previous plan, if given), keeps the best by J
 (`objective.py`), moves its stays to the storages that travel least, and hands it to
 CP-SAT as a warm start for the rest of the time budget (a look-ahead of up to
-`CPSAT_MAX_TASKS` visits: the running cell's), or to the local search of `search.py` (a
-whole day); every candidate is re-timed exactly by `Timeline` before it is compared, so
-the answer is never worse than its hint. `fifo` is the plain first-come baseline, `edd`
+`CPSAT_MAX_TASKS` visits: the running cell's), or, beyond, to the search of `admission.py`
+on the order in which waiting orders enter the cell (a whole day, or a long queue); every
+candidate is re-timed exactly by `Timeline` before it is compared, so the answer is never
+worse than its hint. `fifo` is the plain first-come baseline, `edd`
 the earliest-due-date one.
 """
 
@@ -17,20 +18,20 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from plant_bridge.scheduler.admission import improve_admission
 from plant_bridge.scheduler.cpsat import model_tasks, solve_order, visit_times
 from plant_bridge.scheduler.durations import CellDurations
 from plant_bridge.scheduler.errors import SchedulerError
 from plant_bridge.scheduler.jobs import ShoeJob
-from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, evaluate
+from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, evaluate, evaluate_terms
 from plant_bridge.scheduler.result import Schedule
 from plant_bridge.scheduler.rules import BASELINES, Ranker, run_rule
-from plant_bridge.scheduler.search import improve_order
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.storage import StorageOverflow, assign_storages
 from plant_bridge.scheduler.timeline import Timeline
 from twin.cell import Cell
 
-__all__ = ["Plan", "POLICIES", "CPSAT_MAX_TASKS", "optimise", "replay", "score", "schedule"]
+__all__ = ["Plan", "POLICIES", "CPSAT_MAX_TASKS", "optimise", "replay", "score", "score_terms", "schedule"]
 
 POLICIES = ("optimised", "fifo", "edd")
 CPSAT_MAX_TASKS = 200  # beyond this many visits CP-SAT's model stops beating the rules in seconds
@@ -57,6 +58,13 @@ def score(tl: Timeline, weights: Weights) -> float:
     jobs = [s.job for s in tl.snap.shoes]
     done = {sid: sh.done for sid, sh in tl.shoes.items() if sh.done is not None}
     return evaluate(jobs, done, tl.snap.origin_s, tl.end_s(), tl.overflow_s, weights)
+
+
+def score_terms(tl: Timeline, weights: Weights) -> dict[str, float]:
+    """J's weighted terms for the timeline (`score` is their sum)."""
+    jobs = [s.job for s in tl.snap.shoes]
+    done = {sid: sh.done for sid, sh in tl.shoes.items() if sh.done is not None}
+    return evaluate_terms(jobs, done, tl.snap.origin_s, tl.end_s(), tl.overflow_s, weights)
 
 
 def replay(snap: CellSnapshot, durations: CellDurations, order: Iterable[tuple[str, int]],
@@ -151,11 +159,10 @@ def optimise(
     info: dict[str, Any] = {}
     large = len(model_tasks(snap)) > CPSAT_MAX_TASKS
     if large and left > 0.05 and not (stop is not None and stop.is_set()):
-        tl, _, counts = improve_order(snap, durations, best.timeline, weights, deadline=t0 + time_limit_s,
-                                      score=score, replay=lambda order: replay(snap, durations, order),
-                                      stop=stop, seed=seed)
+        tl, _, counts = improve_admission(snap, durations, weights, deadline=t0 + time_limit_s, terms=score_terms,
+                                          stop=stop, seed=seed)
         info = {"search": counts}
-        offer(tl, best.source + " + local search", **info)
+        offer(tl, f"admission search from {counts['start']}", **info)
     elif use_cpsat and left > 0.05 and not (stop is not None and stop.is_set()):
         res = solve_order(snap, durations, best.order, time_limit_s=left, weights=weights, workers=workers,
                           seed=seed, stop=stop, measured=visit_times(best.timeline.ops, durations))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from plant_bridge.scheduler.jobs import ShoeJob
 
 __all__ = ["DEFAULT_WEIGHTS", "Weights", "evaluate", "order_weights", "arrival_groups", "priority_lateness_s",
-           "order_due", "order_finish", "tardiness_s"]
+           "order_due", "order_finish", "tardiness_s", "evaluate_terms"]
 
 
 @dataclass(frozen=True)
@@ -116,9 +116,10 @@ def priority_lateness_s(jobs: Iterable[ShoeJob], done: Mapping[str, float]) -> f
     return late
 
 
-def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float, end_s: float,
-             overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> float:
-    """J for a timetable: `done` shoe -> finish time, `end_s` its last operation's end."""
+def evaluate_terms(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float, end_s: float,
+                   overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> dict[str, float]:
+    """J's terms for a timetable, each weighted (their sum is J): `done` shoe -> finish time, `end_s` its
+    last operation's end."""
     jobs = list(jobs)
     fw = order_weights(jobs, w)
     total = sum(fw.values()) or 1.0
@@ -128,8 +129,17 @@ def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float
         arrival[j.order_id] = min(arrival.get(j.order_id, j.arrival_s), j.arrival_s)
         f = done.get(j.shoe_id, end_s + unfinished_penalty_s)
         finish[j.order_id] = max(finish.get(j.order_id, f), f)
-    flow = sum(fw[o] * (finish[o] - arrival[o]) for o in finish)
     due = order_due(jobs)
     late = sum(max(0.0, finish[o] - d) for o, d in due.items() if o in finish)
-    return (w.makespan * total * (end_s - origin_s) + flow + w.over_limit * total * overflow_s
-            + w.tardiness * total * late + w.priority * total * priority_lateness_s(jobs, done))
+    return {"makespan": w.makespan * total * (end_s - origin_s),
+            "flow": sum(fw[o] * (finish[o] - arrival[o]) for o in finish),
+            "over_limit": w.over_limit * total * overflow_s,
+            "tardiness": w.tardiness * total * late,
+            "priority": w.priority * total * priority_lateness_s(jobs, done)}
+
+
+def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float, end_s: float,
+             overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> float:
+    """J for a timetable: `done` shoe -> finish time, `end_s` its last operation's end."""
+    t = evaluate_terms(jobs, done, origin_s, end_s, overflow_s, w, unfinished_penalty_s)
+    return t["makespan"] + t["flow"] + t["over_limit"] + t["tardiness"] + t["priority"]

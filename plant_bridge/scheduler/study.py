@@ -4,8 +4,9 @@
 proves, with the relaxation (`relaxation.relaxed_bound`), how far each result can be from the best
 possible day: for total lateness and for the orders' flow time. The time budget is split so that the
 whole comparison, bounds included, ends within `time_limit_s`: the dispatch rules first (tenths of a
-second), then each bound up to 20 % of the budget, then the look-ahead the rest (less a 5 % margin
-for building its model).
+second), then the look-ahead the rest (less a 5 % margin), while a thread proves the bounds beside it
+on the second core (CP-SAT, one worker, releases the GIL): the lateness bound up to 45 % of the
+budget, then the flow bound what is left of it.
 
 `storage_study(cell, mix, ...)` runs the day of `mix` at every arrival rate of `rates` [shoes/h] with
 every storage count of `counts`: throughput (shoes done an hour from the first arrival to the last
@@ -29,6 +30,7 @@ the grid does.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,8 +54,8 @@ DAY_POLICIES = ("fifo", "edd", "optimised")
 RATES = tuple(float(r) for r in range(20, 91, 10))  # shoes an hour
 COUNTS = (12, 18, 24)
 STUDY_POLICY = "edd"
-BOUND_SHARE = 0.2  # of the day's budget, for each bound
-MARGIN_SHARE = 0.05  # of the day's budget, left for the look-ahead's model building
+BOUND_SHARE = 0.45  # of the day's budget at most, for the lateness bound (the flow bound gets the rest)
+MARGIN_SHARE = 0.05  # of the day's budget, left for the look-ahead's last timeline and the results
 THROUGHPUT_GAIN = 0.03  # the bottleneck rate: 24 storages give at least 3 % more throughput ...
 FLOW_CUT = 0.10  # ... or at least 10 % less mean flow time than 18
 
@@ -168,14 +170,30 @@ def compare_policies(jobs: Sequence[ShoeJob], cell: Cell, *, durations: CellDura
         if p != "optimised":
             t = time.perf_counter()
             done[p] = (schedule(jobs, cell, p, storages_available=avail, durations=d), time.perf_counter() - t)
-    lb = relaxed_bound(jobs, d, avail, "tardiness", time_limit_s=BOUND_SHARE * time_limit_s, workers=workers)
-    fb = relaxed_bound(jobs, d, avail, "flow", time_limit_s=BOUND_SHARE * time_limit_s, workers=workers)
+    bounds: dict[str, RelaxedBound] = {}
+    failed: list[BaseException] = []
+
+    def prove() -> None:  # CP-SAT releases the GIL: the bounds take the second core while the look-ahead runs
+        try:
+            bounds["tardiness"] = relaxed_bound(jobs, d, avail, "tardiness", workers=1,
+                                                time_limit_s=BOUND_SHARE * time_limit_s)
+            left = (1.0 - MARGIN_SHARE) * time_limit_s - (time.perf_counter() - t0)  # what lateness left over
+            bounds["flow"] = relaxed_bound(jobs, d, avail, "flow", workers=1, time_limit_s=max(0.1, left))
+        except BaseException as e:  # noqa: BLE001 - handed to the caller's thread below
+            failed.append(e)
+
+    prover = threading.Thread(target=prove, name="day-bounds", daemon=True)
+    prover.start()
     if "optimised" in policies:
         left = max(0.1, (1.0 - MARGIN_SHARE) * time_limit_s - (time.perf_counter() - t0))
         t = time.perf_counter()
         s = schedule(jobs, cell, "optimised", time_limit_s=left, storages_available=avail, durations=d,
                      workers=workers)
         done["optimised"] = (s, time.perf_counter() - t)
+    prover.join()
+    if failed:
+        raise failed[0]
+    lb, fb = bounds["tardiness"], bounds["flow"]
     results = {p: _result(done[p][0], jobs, lb, fb, done[p][1]) for p in policies}
     return DayComparison(results, lb, fb, len({j.order_id for j in jobs}), len(jobs), time_limit_s,
                          time.perf_counter() - t0)

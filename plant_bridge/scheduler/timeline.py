@@ -65,10 +65,28 @@ def lowest_storage(tl: Timeline, task: Task, free: list[int]) -> int:
     return min(free)
 
 
+class _Static:
+    """What a task's timing needs that does not change while a timeline grows: its contacts (tool,
+    settings, location, duration), its dry's limit, and the storages by the travel a put causes."""
+
+    __slots__ = ("contacts", "dry_max", "nearest")
+
+    def __init__(self, tl: Timeline, task: Task) -> None:
+        ops = tl.shoes[task.shoe].job.ops
+        self.contacts = tuple((str(ops[i].tool), ops[i].settings(), tool_location(str(ops[i].tool)), ops[i].duration_s)
+                              for i in task.contacts)
+        dry = ops[task.dry_op] if task.dry_op is not None else None
+        self.dry_max = dry.max_s if dry is not None else None
+        self.nearest: tuple[int, ...] = ()  # empty: the put's travel depends on where the shoe was taken
+        if task.drop == "storage" and task.contacts:
+            self.nearest = tuple(sorted(tl.snap.storages_available, key=lambda n: (tl.put_cost(task, n), n)))
+
+
 class Timeline:
     """An exact, growing timetable. `append(task)` in the robot's order."""
 
-    def __init__(self, snap: CellSnapshot, durations: CellDurations, *, record: bool = True) -> None:
+    def __init__(self, snap: CellSnapshot, durations: CellDurations, *, record: bool = True,
+                 statics: dict[Task, _Static] | None = None) -> None:
         self.snap = snap
         self.d = durations
         self.record = record
@@ -88,6 +106,7 @@ class Timeline:
         self.storage_of: dict[tuple[str, int], int] = {}
         self.overflow_s = 0.0  # total drying wait beyond the plans' limits
         self.over_limit = 0  # how many drying waits went beyond their limit
+        self._statics: dict[Task, _Static] = statics if statics is not None else {}
 
     # ------------------------------------------------------------- queries
     def next_task(self, shoe_id: str) -> Task | None:
@@ -219,9 +238,83 @@ class Timeline:
         """Add the task after everything already timed; returns when the robot is free again."""
         sh = self.shoes[task.shoe]
         assert sh.tasks[sh.next] == task, f"{task.shoe}: task {task.visit} is not its next"
+        if not self.record:
+            self._advance(task, storage, picker)
+            return self.t_robot
         ops, storage = self.visit_ops(task, storage, picker)
         self.commit(task, ops, storage)
         return self.t_robot
+
+    def _static(self, task: Task) -> _Static:
+        st = self._statics.get(task)
+        if st is None:
+            st = self._statics[task] = _Static(self, task)
+        return st
+
+    def _advance(self, task: Task, storage: int | None, picker: StoragePicker) -> None:
+        """`commit(task, *visit_ops(task, ...))` without the operations: the same times, the same state
+        (a timeline that does not record, for searches that replay thousands of orders)."""
+        sh = self.shoes[task.shoe]
+        st = self._static(task)
+        d = self.d
+        if task.pickup == "robot":
+            empty = handle = 0.0
+            pickup = self.loc
+        else:
+            pickup = storage_location(sh.storage) if task.pickup == "storage" and sh.storage is not None \
+                else TRANSFER
+            empty, handle = d.transfer_s(self.loc, pickup), d.handle_s(pickup)
+        start = max(self.t_robot, sh.ready if task.pickup == "transfer" else sh.ready - empty)
+        if task.pickup == "transfer":
+            empty += d.line_delay_s
+        t = start + empty + handle
+        if task.pickup == "storage" and sh.storage is not None and st.dry_max is not None:
+            since = sh.since if sh.since is not None else start
+            if t - since > st.dry_max + 1e-6:
+                self.overflow_s += t - since - st.dry_max
+                self.over_limit += 1
+        loc = pickup
+        last = self.tool_last
+        for tool, settings, there, duration in st.contacts:
+            t += d.setup_s(last.get(tool), settings)  # added one by one, as visit_ops does (the same floats)
+            t += d.transfer_s(loc, there)
+            t += duration
+            last[tool] = settings
+            loc = there
+        if task.drop == "storage":
+            free = self.free_storages(task)
+            if storage is None:
+                if not free:
+                    raise RuntimeError(f"{task.shoe}: no free storage for the put of visit {task.visit}")
+                if picker is nearest_storage and st.nearest:
+                    storage = next(n for n in st.nearest if n in free)
+                else:
+                    storage = picker(self, task, free)
+            elif storage not in free:
+                raise RuntimeError(f"{task.shoe}: storage {storage} is not free for the put of visit {task.visit}")
+            there = storage_location(storage)
+        else:
+            storage, there = None, TRANSFER
+        t += d.transfer_s(loc, there)
+        t += d.handle_s(there)
+        if sh.storage is not None:
+            self.held.pop(sh.storage, None)
+            sh.storage = None
+        self.t_robot = t
+        self.loc = there
+        self.sequence.append(task.key)
+        sh.next += 1
+        nxt = sh.tasks[sh.next] if sh.next < len(sh.tasks) else None
+        if storage is not None:
+            self.storage_of[task.key] = storage
+            self.held[storage] = task.shoe
+            sh.storage, sh.since = storage, t
+        if nxt is None:
+            sh.done = t
+        else:
+            dry = sh.job.ops[nxt.dry_op] if nxt.dry_op is not None else None
+            sh.ready = t + (dry.duration_s if dry is not None else 0.0)
+            sh.dry_op = nxt.dry_op
 
     def commit(self, task: Task, ops: list[Operation], storage: int | None) -> None:
         """Take the task's operations (from `visit_ops`, possibly re-timed) into the timeline."""
