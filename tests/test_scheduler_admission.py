@@ -16,10 +16,18 @@ import time
 
 import pytest
 
-from plant_bridge.scheduler import CellDurations, jobs_from_orders, library_resolver, validate
+from plant_bridge.scheduler import (
+    CellDurations,
+    Dispatcher,
+    arrivals,
+    jobs_from_orders,
+    library_resolver,
+    run_dispatcher,
+    validate,
+)
 from plant_bridge.scheduler.admission import AdmissionDecoder, improve_admission, initial_rankings
 from plant_bridge.scheduler.day import day_orders, load_day_mix
-from plant_bridge.scheduler.lookahead import schedule, score, score_terms
+from plant_bridge.scheduler.lookahead import CPSAT_MAX_TASKS, optimise, schedule, score, score_terms
 from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS
 from plant_bridge.scheduler.result import Schedule
 from plant_bridge.scheduler.rules import RULES, run_rule
@@ -146,3 +154,25 @@ def test_the_day_schedule_uses_the_admission_search_and_is_never_worse_than_a_ru
     assert s.solver["search"]["rankings_tried"] > len(initial_rankings(snap, AdmissionDecoder(snap, D)))
     for rule in ("fifo", "edd"):
         assert s.solver["objective"] <= schedule(jobs, CELL, rule, durations=D).solver["objective"] + 1e-3
+
+
+def test_a_mid_day_snapshot_is_planned_by_the_admission_search_and_the_day_stays_valid() -> None:
+    """The running cell's look-ahead when the MES sends 144 shoes within a quarter of an hour: the cell runs
+    (first come) until every order is in, then the look-ahead plans the rest from that snapshot, with shoes
+    drying in storages and the rest on the line. What was done and what is planned make one valid day."""
+    jobs = _day(2, hours=0.25, shoes_per_hour=640.0)
+    for events in range(40, 400, 20):
+        disp = Dispatcher(CELL, D, "fifo", background=False)
+        r = run_dispatcher(disp, arrivals(jobs), max_events=events)
+        if len(r.schedule.jobs) == len(jobs):
+            break
+    now = max(o.end_s for o in r.schedule.operations)
+    snap = disp.snapshot(now)
+    assert any(s.storage is not None for s in snap.shoes) and len(snap.tasks()) > CPSAT_MAX_TASKS
+    plan = optimise(snap, D, time_limit_s=1.5)
+    assert plan.source.startswith("admission search"), plan.source
+    ops = (*r.schedule.operations, *plan.timeline.ops)
+    done = {o.shoe_id: o.end_s for o in ops if o.step == "put" and o.storage is None}
+    day = Schedule(ops, tuple(jobs), min(j.arrival_s for j in jobs), "optimised", done, ())
+    assert len(done) == len(jobs)
+    assert validate(day, jobs, CELL, check_max_wait=False) == []

@@ -189,6 +189,7 @@ def initial_rankings(snap: CellSnapshot, decoder: AdmissionDecoder) -> dict[str,
         "due": sorted(decoder.orders, key=lambda o: (due.get(o, math.inf), arrival[o])),
         "arrival": list(decoder.orders),
         "slack": sorted(decoder.orders, key=lambda o: (due.get(o, math.inf) - work[o], arrival[o])),
+        "work": sorted(decoder.orders, key=lambda o: (work[o], arrival[o])),
     }
     for g in GUARDS_S:  # arrival order, but an order short of slack goes ahead by its slack
         out[f"guard {g:g}"] = sorted(decoder.orders, key=lambda o: (
