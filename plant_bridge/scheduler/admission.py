@@ -14,11 +14,17 @@ sequence to a decoder:
 - every decoded day is the exact `Timeline` (its operations only when asked for), so J
   (`objective.py`) is the look-ahead's own.
 
-`improve_admission` starts from the rankings by due date, by arrival and by least slack, keeps the
-best, and moves one order at a time: an order that is late is pulled ahead (drawn in proportion to
-its lateness), another order is moved a few places either way, and a move is kept when J falls
-(first improvement). A decode costs some 5 ms for a day of 150 shoes (`Timeline`'s unrecorded path
-with its per-task figures cached across decodes), so a few seconds try about a thousand rankings.
+`improve_admission` starts from the rankings of `initial_rankings`, keeps the best, and moves one
+order at a time: an order that is late is pulled ahead (drawn in proportion to its lateness), another
+order is moved a few places either way, and a move is kept when it lowers J (first improvement).
+J's lateness term is what makes a loaded day hard: weighed in full from the start, every move that
+makes anyone a second later is refused, and the search stalls at the first ranking that keeps the
+promises, whatever its flow. So the search weighs a second of lateness `START_WEIGHT` seconds of
+(weighted) flow at first and grows the weight geometrically to J's own over `CONTINUATION_SHARE`
+of the budget (a continuation, as a penalty method's): it settles the flow while lateness is cheap,
+then squeezes the lateness out. The best ranking by J itself is what it returns. A decode costs
+about 4 ms for a day of 150 shoes (`Timeline`'s unrecorded path, with its per-task figures cached
+across decodes), so a day's 9 s try some 2,400 rankings.
 """
 
 from __future__ import annotations
@@ -171,8 +177,9 @@ class AdmissionDecoder:
 
 
 def initial_rankings(snap: CellSnapshot, decoder: AdmissionDecoder) -> dict[str, list[str]]:
-    """The starting rankings: by due date, by arrival, and by least slack (due less the order's least
-    time in the cell); orders without a due date after, by arrival."""
+    """The starting rankings: by due date, by arrival, by least slack (due less the order's least time in
+    the cell), by least time in the cell, and by arrival except that an order whose slack is under a guard
+    (`GUARDS_S`) goes ahead by its slack; orders without a due date after, by arrival."""
     jobs = [s.job for s in snap.shoes]
     due = order_due(jobs)
     work: dict[str, float] = {}
