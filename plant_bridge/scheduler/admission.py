@@ -237,17 +237,24 @@ def improve_admission(snap: CellSnapshot, durations: CellDurations, weights: Wei
         finish = order_finish(jobs, {sid: sh.done for sid, sh in tl.shoes.items() if sh.done is not None})
         return {o: finish[o] - d for o, d in due.items() if o in finish and finish[o] > d and o in waiting}
 
+    def judge(ranking: list[str]) -> tuple[Timeline, float, float, float] | None:
+        """The ranking's timeline, J, J less its lateness term, and that term (None: a shoe is left over)."""
+        tl = decoder.decode(ranking)
+        counts["rankings_tried"] += 1
+        if tl.pending():
+            return None
+        t = terms(tl, weights)
+        j = sum(t.values())
+        return tl, j, j - t["tardiness"], t["tardiness"]
+
     waiting = set(decoder.orders)
     cur: tuple[list[str], float, float] | None = None  # (ranking, J less its lateness, lateness term)
     best: tuple[float, list[str]] = (math.inf, [])
     for name, ranking in initial_rankings(snap, decoder).items():
-        tl = decoder.decode(ranking)
-        counts["rankings_tried"] += 1
-        if tl.pending():
+        judged = judge(ranking)
+        if judged is None:
             continue
-        t = terms(tl, weights)
-        j = sum(t.values())
-        rest, tard = j - t["tardiness"], t["tardiness"]
+        tl, j, rest, tard = judged
         if cur is None or rest + first_share * tard < cur[1] + first_share * cur[2]:
             cur, counts["start"] = (ranking, rest, tard), name
         if j < best[0]:
@@ -270,13 +277,10 @@ def improve_admission(snap: CellSnapshot, durations: CellDurations, weights: Wei
         if q == p:
             continue
         cand.insert(q, cand.pop(p))
-        tl = decoder.decode(cand)
-        counts["rankings_tried"] += 1
-        if tl.pending():
+        judged = judge(cand)
+        if judged is None:
             continue
-        t = terms(tl, weights)
-        j = sum(t.values())
-        rest, tard = j - t["tardiness"], t["tardiness"]
+        tl, j, rest, tard = judged
         a = share()
         if rest + a * tard < cur[1] + a * cur[2] - 1e-6:
             cur = (cand, rest, tard)

@@ -297,24 +297,7 @@ class Timeline:
             storage, there = None, TRANSFER
         t += d.transfer_s(loc, there)
         t += d.handle_s(there)
-        if sh.storage is not None:
-            self.held.pop(sh.storage, None)
-            sh.storage = None
-        self.t_robot = t
-        self.loc = there
-        self.sequence.append(task.key)
-        sh.next += 1
-        nxt = sh.tasks[sh.next] if sh.next < len(sh.tasks) else None
-        if storage is not None:
-            self.storage_of[task.key] = storage
-            self.held[storage] = task.shoe
-            sh.storage, sh.since = storage, t
-        if nxt is None:
-            sh.done = t
-        else:
-            dry = sh.job.ops[nxt.dry_op] if nxt.dry_op is not None else None
-            sh.ready = t + (dry.duration_s if dry is not None else 0.0)
-            sh.dry_op = nxt.dry_op
+        self._settle(task, storage, t)
 
     def commit(self, task: Task, ops: list[Operation], storage: int | None) -> None:
         """Take the task's operations (from `visit_ops`, possibly re-timed) into the timeline."""
@@ -330,10 +313,14 @@ class Timeline:
                     self.over_limit += 1
             elif o.tool is not None and o.step != "setup":
                 self.tool_last[o.tool] = job.ops[int(o.op_index)].settings()  # type: ignore[arg-type]
+        self._settle(task, storage, ops[-1].end_s if ops else self.t_robot)
+
+    def _settle(self, task: Task, storage: int | None, end: float) -> None:
+        """The state after the task's visit ended at `end` with its put into `storage` (None: the transfer)."""
+        sh = self.shoes[task.shoe]
         if sh.storage is not None:
             self.held.pop(sh.storage, None)
             sh.storage = None
-        end = ops[-1].end_s if ops else self.t_robot
         self.t_robot = end
         self.loc = storage_location(storage) if storage is not None else TRANSFER
         self.sequence.append(task.key)
@@ -341,12 +328,12 @@ class Timeline:
         nxt = sh.tasks[sh.next] if sh.next < len(sh.tasks) else None
         if storage is not None:
             self.storage_of[task.key] = storage
-            self.held[storage] = job.shoe_id
+            self.held[storage] = task.shoe
             sh.storage, sh.since = storage, end
         if nxt is None:
             sh.done = end
         else:
-            dry = job.ops[nxt.dry_op] if nxt.dry_op is not None else None
+            dry = sh.job.ops[nxt.dry_op] if nxt.dry_op is not None else None
             sh.ready = end + (dry.duration_s if dry is not None else 0.0)
             sh.dry_op = nxt.dry_op
 
