@@ -215,17 +215,7 @@ class Timeline:
             t += op.duration_s
             last[tool] = settings
             loc = there
-        if task.drop == "storage":
-            free = self.free_storages(task)
-            if storage is None:
-                if not free:
-                    raise RuntimeError(f"{sid}: no free storage for the put of visit {task.visit}")
-                storage = picker(self, task, free)
-            elif storage not in free:
-                raise RuntimeError(f"{sid}: storage {storage} is not free for the put of visit {task.visit}")
-            there = storage_location(storage)
-        else:
-            storage, there = None, TRANSFER
+        storage, there = self._put_into(task, storage, picker)
         carry = d.transfer_s(loc, there)
         if carry > 0:
             ops.append(Operation(sid, "transfer", ROBOT, t, t + carry, None, None, None, task.visit))
@@ -233,6 +223,22 @@ class Timeline:
         handle = d.handle_s(there)
         ops.append(Operation(sid, "put", ROBOT, t, t + handle, storage, None, task.put_op, task.visit))
         return ops, storage
+
+    def _put_into(self, task: Task, storage: int | None, picker: StoragePicker,
+                  nearest: tuple[int, ...] = ()) -> tuple[int | None, str]:
+        """Where the task's put goes: the storage (None: the transfer) and its location. `storage` if given
+        (it must be free), else the picker's choice (`nearest`: the storages by `nearest_storage`'s order)."""
+        if task.drop != "storage":
+            return None, TRANSFER
+        free = self.free_storages(task)
+        if storage is None:
+            if not free:
+                raise RuntimeError(f"{task.shoe}: no free storage for the put of visit {task.visit}")
+            storage = next(n for n in nearest if n in free) if nearest and picker is nearest_storage \
+                else picker(self, task, free)
+        elif storage not in free:
+            raise RuntimeError(f"{task.shoe}: storage {storage} is not free for the put of visit {task.visit}")
+        return storage, storage_location(storage)
 
     def append(self, task: Task, storage: int | None = None, picker: StoragePicker = nearest_storage) -> float:
         """Add the task after everything already timed; returns when the robot is free again."""
@@ -281,20 +287,7 @@ class Timeline:
             t += duration
             last[tool] = settings
             loc = there
-        if task.drop == "storage":
-            free = self.free_storages(task)
-            if storage is None:
-                if not free:
-                    raise RuntimeError(f"{task.shoe}: no free storage for the put of visit {task.visit}")
-                if picker is nearest_storage and st.nearest:
-                    storage = next(n for n in st.nearest if n in free)
-                else:
-                    storage = picker(self, task, free)
-            elif storage not in free:
-                raise RuntimeError(f"{task.shoe}: storage {storage} is not free for the put of visit {task.visit}")
-            there = storage_location(storage)
-        else:
-            storage, there = None, TRANSFER
+        storage, there = self._put_into(task, storage, picker, st.nearest)
         t += d.transfer_s(loc, there)
         t += d.handle_s(there)
         self._settle(task, storage, t)
