@@ -31,6 +31,7 @@ from plant_bridge.scheduler.lookahead import CPSAT_MAX_TASKS, optimise, schedule
 from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS
 from plant_bridge.scheduler.result import Schedule
 from plant_bridge.scheduler.rules import RULES, run_rule
+from plant_bridge.scheduler.samples import sample_jobs
 from plant_bridge.scheduler.state import CellSnapshot
 from plant_bridge.scheduler.study import lateness
 from plant_bridge.scheduler.timeline import Timeline
@@ -109,7 +110,8 @@ def test_every_decoded_day_is_valid(loaded: dict[int, list]) -> None:
 def test_the_ranking_decides_which_waiting_order_enters_first() -> None:
     jobs = _day(7, hours=0.5, shoes_per_hour=60.0)
     t0 = min(j.arrival_s for j in jobs)
-    jobs = [dataclasses.replace(j, arrival_s=t0) for j in jobs]  # every order waits at once
+    jobs = [dataclasses.replace(j, arrival_s=t0, priority=0) for j in jobs]  # every order waits at once (no rush
+    # order among them: a rush order's batch-mates are held back, see the test below)
     snap = CellSnapshot.initial(jobs, range(1, 19))
     dec = AdmissionDecoder(snap, D)
     ranking = list(reversed(dec.orders))
@@ -176,3 +178,25 @@ def test_a_mid_day_snapshot_is_planned_by_the_admission_search_and_the_day_stays
     day = Schedule(ops, tuple(jobs), min(j.arrival_s for j in jobs), "optimised", done, ())
     assert len(done) == len(jobs)
     assert validate(day, jobs, CELL, check_max_wait=False) == []
+
+
+def test_a_normal_order_does_not_finish_before_the_priority_orders_that_arrived_with_it() -> None:
+    jobs = sample_jobs(CELL, 10, seed=10, durations=D)  # a batch: every order at once, some of them rush
+    assert {j.priority for j in jobs} == {0, 1} and len({j.arrival_s for j in jobs}) == 1
+    snap = CellSnapshot.initial(jobs, range(1, 19))
+    dec = AdmissionDecoder(snap, D)
+
+    def finish(tl: Timeline) -> dict[int, tuple[float, float]]:  # priority -> (first, last) order finish
+        done: dict[str, float] = {}
+        for j in jobs:
+            done[j.order_id] = max(done.get(j.order_id, 0.0), tl.shoes[j.shoe_id].done)
+        prio = {j.order_id: j.priority for j in jobs}
+        return {p: (min(t for o, t in done.items() if prio[o] == p), max(t for o, t in done.items() if prio[o] == p))
+                for p in (0, 1)}
+
+    ranking = initial_rankings(snap, dec)["priority"]
+    held = finish(dec.decode(ranking))
+    assert held[1][1] <= held[0][0], held  # the last rush order is done before the first normal one
+    dec.ranker = None  # without the hold-back a quick normal pair finishes first: the check above is not idle
+    free = finish(dec.decode(ranking))
+    assert free[1][1] > free[0][0], free

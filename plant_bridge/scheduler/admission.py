@@ -37,7 +37,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 
 from plant_bridge.scheduler.durations import CellDurations
-from plant_bridge.scheduler.objective import Weights, order_due, order_finish, order_weights
+from plant_bridge.scheduler.objective import Weights, arrival_groups, order_due, order_finish, order_weights
+from plant_bridge.scheduler.rules import Ranker
 from plant_bridge.scheduler.state import CellSnapshot, Task
 from plant_bridge.scheduler.timeline import Timeline, _Static
 
@@ -72,6 +73,9 @@ class AdmissionDecoder:
         self.orders: list[str] = list(seen)  # the waiting orders, by arrival
         waiting = set(self.new)
         self.all_stored = all(s.tasks()[0].drop == "storage" for s in snap.shoes if s.shoe_id in waiting)
+        # a normal shoe does not finish before a priority shoe that arrived with it (the rules' hold-back)
+        self.ranker = Ranker(snap, "arrival") if arrival_groups(s.job for s in snap.shoes) else None
+        self._ahead = {g: set(v) for g, v in self.ranker.ahead.items()} if self.ranker is not None else {}
 
     def decode(self, ranking: Sequence[str], *, record: bool = False) -> Timeline:
         """The exact timeline with the waiting orders entering in `ranking`'s order (orders it leaves
@@ -98,6 +102,12 @@ class AdmissionDecoder:
                 else:
                     incell.append((shoes[sid].ready, key(sid), sid))
         heapq.heapify(incell)
+        ranker = self.ranker
+        if ranker is not None:  # every shoe unfinished again (in place: the ranker's groups share these sets)
+            for g, shoes_in in self._ahead.items():
+                ranker.ahead[g].clear()
+                ranker.ahead[g].update(shoes_in)
+        blocked = (lambda task: ranker.blocked(tl, task)) if ranker is not None else None
         while True:
             t = tl.t_robot
             while wi < len(waiting) and shoes[waiting[wi]].ready <= t + _EPS:
@@ -105,21 +115,25 @@ class AdmissionDecoder:
                 wi += 1
             best, held = held, None
             if best is None:
-                later = self._first_ready(tl, incell)  # the shoe in the cell whose drying ends first
-                entering = self._entering(tl, arrived, by_rank=True)  # the best-ranked arrived shoe
+                later, held_back = self._first_ready(tl, incell, blocked)  # the cell's shoe whose drying ends first
+                entering = self._entering(tl, arrived, by_rank=True, blocked=blocked)  # the best-ranked arrived
                 if later is not None and tl.start_s(later) <= t + _EPS and (
                         entering is None or shoes[later.shoe].ready <= shoes[entering.shoe].ready):
                     best, later = later, None
                 elif entering is not None:
                     best = entering
                 else:  # nothing can start now: the next arrival, if it comes before that drying ends
-                    cand = self._entering(tl, [(key(s), s) for s in waiting[wi:]], by_rank=False)
+                    cand = self._entering(tl, [(key(s), s) for s in waiting[wi:]], by_rank=False, blocked=blocked)
                     if cand is not None and (later is None or shoes[cand.shoe].ready < tl.start_s(later) - _EPS):
                         best = cand
                     else:
                         best, later = later, None
                 if later is not None:
                     heapq.heappush(incell, (shoes[later.shoe].ready, key(later.shoe), later.shoe))
+                if best is None and held_back is not None:  # only held-back shoes are left: they go on
+                    best = held_back
+                    incell = [e for e in incell if e[2] != best.shoe]
+                    heapq.heapify(incell)
             if best is None:
                 break
             sid = best.shoe
@@ -133,6 +147,8 @@ class AdmissionDecoder:
                 else:
                     arrived = [e for e in arrived if e[1] != sid]
                     heapq.heapify(arrived)
+            if shoes[sid].done is not None and ranker is not None:
+                ranker.finished(sid)
             if shoes[sid].done is None:
                 task = tl.next_task(sid)
                 if task is not None and task.pickup == "robot":
@@ -142,24 +158,31 @@ class AdmissionDecoder:
         return tl
 
     @staticmethod
-    def _first_ready(tl: Timeline, incell: list[tuple[float, tuple[int, int], str]]) -> Task | None:
+    def _first_ready(tl: Timeline, incell: list[tuple[float, tuple[int, int], str]],
+                     blocked: Callable[[Task], bool] | None) -> tuple[Task | None, Task | None]:
         """Pops the shoe of the cell whose drying ends first among those that can go on (a put needs a
-        storage, a contact its tool); the others stay in the heap."""
+        storage, a contact its tool) and are not held back; the others stay in the heap. Also the first
+        held-back one (left in the heap)."""
         aside = []
         found: Task | None = None
+        held_back: Task | None = None
         while incell:
             entry = heapq.heappop(incell)
             task = tl.next_task(entry[2])
             if task is not None and tl.startable(task):
-                found = task
-                break
+                if blocked is None or not blocked(task):
+                    found = task
+                    break
+                held_back = held_back or task
             aside.append(entry)
         for entry in aside:
             heapq.heappush(incell, entry)
-        return found
+        return found, held_back
 
-    def _entering(self, tl: Timeline, queue: list[tuple[tuple[int, int], str]], *, by_rank: bool) -> Task | None:
-        """The first shoe of `queue` (a heap by rank, or a list in the line's order) that can enter now."""
+    def _entering(self, tl: Timeline, queue: list[tuple[tuple[int, int], str]], *, by_rank: bool,
+                  blocked: Callable[[Task], bool] | None = None) -> Task | None:
+        """The first shoe of `queue` (a heap by rank, or a list in the line's order) that can enter now
+        and is not held back."""
         if not queue:
             return None
         free = any(n not in tl.held for n in tl.available)
@@ -167,11 +190,11 @@ class AdmissionDecoder:
             return None  # every waiting shoe's first visit ends in a storage, and none is free
         first = queue[0][1]
         task = tl.next_task(first)
-        if task is not None and tl.startable(task):
+        if task is not None and tl.startable(task) and (blocked is None or not blocked(task)):
             return task
         for _, sid in sorted(queue)[1:] if by_rank else queue[1:]:
             task = tl.next_task(sid)
-            if task is not None and tl.startable(task):
+            if task is not None and tl.startable(task) and (blocked is None or not blocked(task)):
                 return task
         return None
 
@@ -179,7 +202,8 @@ class AdmissionDecoder:
 def initial_rankings(snap: CellSnapshot, decoder: AdmissionDecoder) -> dict[str, list[str]]:
     """The starting rankings: by due date, by arrival, by least slack (due less the order's least time in
     the cell), by least time in the cell, and by arrival except that an order whose slack is under a guard
-    (`GUARDS_S`) goes ahead by its slack; orders without a due date after, by arrival."""
+    (`GUARDS_S`) goes ahead by its slack; orders without a due date after, by arrival. When priority orders
+    arrived together with normal ones, also priority first (then by due date)."""
     jobs = [s.job for s in snap.shoes]
     due = order_due(jobs)
     work: dict[str, float] = {}
@@ -189,15 +213,19 @@ def initial_rankings(snap: CellSnapshot, decoder: AdmissionDecoder) -> dict[str,
             ops[t.dry_op].duration_s for t in s.tasks() if t.dry_op is not None)
         work[s.job.order_id] = max(work.get(s.job.order_id, 0.0), alone)
     arrival = {o: i for i, o in enumerate(decoder.orders)}
-    first = {}
+    first: dict[str, float] = {}
+    priority: dict[str, int] = {}
     for s in snap.shoes:
         first[s.job.order_id] = min(first.get(s.job.order_id, s.ready_s), s.ready_s)
+        priority[s.job.order_id] = max(priority.get(s.job.order_id, s.job.priority), s.job.priority)
     out = {
         "due": sorted(decoder.orders, key=lambda o: (due.get(o, math.inf), arrival[o])),
         "arrival": list(decoder.orders),
         "slack": sorted(decoder.orders, key=lambda o: (due.get(o, math.inf) - work[o], arrival[o])),
         "work": sorted(decoder.orders, key=lambda o: (work[o], arrival[o])),
     }
+    if decoder.ranker is not None:  # priority orders came with normal ones: theirs first, as the rules do
+        out["priority"] = sorted(decoder.orders, key=lambda o: (-priority[o], due.get(o, math.inf), arrival[o]))
     for g in GUARDS_S:  # arrival order, but an order short of slack goes ahead by its slack
         out[f"guard {g:g}"] = sorted(decoder.orders, key=lambda o: (
             due.get(o, math.inf) - work[o] - g if due.get(o, math.inf) - work[o] - first[o] < g else first[o],
