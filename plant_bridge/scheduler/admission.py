@@ -1,7 +1,7 @@
 """The order in which the cell takes new shoes in: a day's look-ahead, searched on the exact timeline.
 
 On a loaded day the storages are the bottleneck (18 of 18 full for long stretches, the robot some
-65 % busy): a shoe that is in the cell is served as soon as its drying is over, and what decides the
+57 % busy): a shoe that is in the cell is served as soon as its drying is over, and what decides the
 day's lateness and flow time is which waiting order enters when a storage comes free. So the search
 works on that decision alone, a ranking of the orders waiting on the line, and leaves the robot's
 sequence to a decoder:
@@ -11,6 +11,8 @@ sequence to a decoder:
   otherwise whatever can start first (a shoe's drying ending, the next arrival). Between the line
   and the cell it is first come, first served; among the waiting orders, the ranking decides;
 - both shoes of a pair share their order's rank, so they enter one after the other;
+- when priority orders arrived together with normal ones, a normal shoe is held back as the rules
+  hold it (`Ranker.blocked`): it does not finish before them;
 - every decoded day is the exact `Timeline` (its operations only when asked for), so J
   (`objective.py`) is the look-ahead's own.
 
@@ -24,7 +26,7 @@ promises, whatever its flow. So the search weighs a second of lateness `START_WE
 of the budget (a continuation, as a penalty method's): it settles the flow while lateness is cheap,
 then squeezes the lateness out. The best ranking by J itself is what it returns. A decode costs
 about 4 ms for a day of 150 shoes (`Timeline`'s unrecorded path, with its per-task figures cached
-across decodes), so a day's 9 s try some 2,400 rankings.
+across decodes), so a day's 9 s try some 1,500 to 2,500 rankings.
 """
 
 from __future__ import annotations
