@@ -94,7 +94,7 @@ def test_every_decoded_day_is_valid(loaded: dict[int, list]) -> None:
     snap = CellSnapshot.initial(jobs, range(1, 19))
     dec = AdmissionDecoder(snap, D)
     rng = random.Random(5)
-    rankings = list(initial_rankings(snap, dec).values())
+    rankings = list(initial_rankings(dec).values())
     for _ in range(3):
         shuffled = list(dec.orders)
         rng.shuffle(shuffled)
@@ -153,7 +153,7 @@ def test_the_day_schedule_uses_the_admission_search_and_is_never_worse_than_a_ru
     snap = CellSnapshot.initial(jobs, range(1, 19))
     s = schedule(jobs, CELL, "optimised", time_limit_s=1.0, durations=D)
     assert s.solver["source"].startswith("admission search from")
-    assert s.solver["search"]["rankings_tried"] > len(initial_rankings(snap, AdmissionDecoder(snap, D)))
+    assert s.solver["search"]["rankings_tried"] > len(initial_rankings(AdmissionDecoder(snap, D)))
     for rule in ("fifo", "edd"):
         assert s.solver["objective"] <= schedule(jobs, CELL, rule, durations=D).solver["objective"] + 1e-3
 
@@ -194,7 +194,7 @@ def test_a_normal_order_does_not_finish_before_the_priority_orders_that_arrived_
         return {p: (min(t for o, t in done.items() if prio[o] == p), max(t for o, t in done.items() if prio[o] == p))
                 for p in (0, 1)}
 
-    ranking = initial_rankings(snap, dec)["priority"]
+    ranking = initial_rankings(dec)["priority"]
     held = finish(dec.decode(ranking))
     assert held[1][1] <= held[0][0], held  # the last rush order is done before the first normal one
     dec.ranker = None  # without the hold-back a quick normal pair finishes first: the check above is not idle

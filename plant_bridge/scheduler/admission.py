@@ -77,7 +77,6 @@ class AdmissionDecoder:
         self.all_stored = all(s.tasks()[0].drop == "storage" for s in snap.shoes if s.shoe_id in waiting)
         # a normal shoe does not finish before a priority shoe that arrived with it (the rules' hold-back)
         self.ranker = Ranker(snap, "arrival") if arrival_groups(s.job for s in snap.shoes) else None
-        self._ahead = {g: set(v) for g, v in self.ranker.ahead.items()} if self.ranker is not None else {}
 
     def decode(self, ranking: Sequence[str], *, record: bool = False) -> Timeline:
         """The exact timeline with the waiting orders entering in `ranking`'s order (orders it leaves
@@ -105,10 +104,8 @@ class AdmissionDecoder:
                     incell.append((shoes[sid].ready, key(sid), sid))
         heapq.heapify(incell)
         ranker = self.ranker
-        if ranker is not None:  # every shoe unfinished again (in place: the ranker's groups share these sets)
-            for g, shoes_in in self._ahead.items():
-                ranker.ahead[g].clear()
-                ranker.ahead[g].update(shoes_in)
+        if ranker is not None:
+            ranker.reset()
         blocked = (lambda task: ranker.blocked(tl, task)) if ranker is not None else None
         while True:
             t = tl.t_robot
@@ -201,19 +198,17 @@ class AdmissionDecoder:
         return None
 
 
-def initial_rankings(snap: CellSnapshot, decoder: AdmissionDecoder) -> dict[str, list[str]]:
+def initial_rankings(decoder: AdmissionDecoder) -> dict[str, list[str]]:
     """The starting rankings: by due date, by arrival, by least slack (due less the order's least time in
     the cell), by least time in the cell, and by arrival except that an order whose slack is under a guard
     (`GUARDS_S`) goes ahead by its slack; orders without a due date after, by arrival. When priority orders
     arrived together with normal ones, also priority first (then by due date)."""
-    jobs = [s.job for s in snap.shoes]
-    due = order_due(jobs)
+    snap = decoder.snap
+    due = order_due(s.job for s in snap.shoes)
+    remaining = (decoder.ranker or Ranker(snap, "arrival")).remaining  # a shoe's work and drying, from each task on
     work: dict[str, float] = {}
     for s in snap.shoes:
-        ops = s.job.ops
-        alone = sum(ops[i].duration_s for t in s.tasks() for i in t.contacts) + sum(
-            ops[t.dry_op].duration_s for t in s.tasks() if t.dry_op is not None)
-        work[s.job.order_id] = max(work.get(s.job.order_id, 0.0), alone)
+        work[s.job.order_id] = max(work.get(s.job.order_id, 0.0), remaining[s.shoe_id][0])
     arrival = {o: i for i, o in enumerate(decoder.orders)}
     first: dict[str, float] = {}
     priority: dict[str, int] = {}
@@ -280,7 +275,7 @@ def improve_admission(snap: CellSnapshot, durations: CellDurations, weights: Wei
     waiting = set(decoder.orders)
     cur: tuple[list[str], float, float] | None = None  # (ranking, J less its lateness, lateness term)
     best: tuple[float, list[str]] = (math.inf, [])
-    for name, ranking in initial_rankings(snap, decoder).items():
+    for name, ranking in initial_rankings(decoder).items():
         judged = judge(ranking)
         if judged is None:
             continue

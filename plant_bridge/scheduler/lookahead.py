@@ -23,7 +23,7 @@ from plant_bridge.scheduler.cpsat import model_tasks, solve_order, visit_times
 from plant_bridge.scheduler.durations import CellDurations
 from plant_bridge.scheduler.errors import SchedulerError
 from plant_bridge.scheduler.jobs import ShoeJob
-from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, evaluate, evaluate_terms
+from plant_bridge.scheduler.objective import DEFAULT_WEIGHTS, Weights, evaluate_terms
 from plant_bridge.scheduler.result import Schedule
 from plant_bridge.scheduler.rules import BASELINES, Ranker, run_rule
 from plant_bridge.scheduler.state import CellSnapshot, Task
@@ -55,9 +55,8 @@ class Plan:
 
 
 def score(tl: Timeline, weights: Weights) -> float:
-    jobs = [s.job for s in tl.snap.shoes]
-    done = {sid: sh.done for sid, sh in tl.shoes.items() if sh.done is not None}
-    return evaluate(jobs, done, tl.snap.origin_s, tl.end_s(), tl.overflow_s, weights)
+    """J of the timeline."""
+    return sum(score_terms(tl, weights).values())
 
 
 def score_terms(tl: Timeline, weights: Weights) -> dict[str, float]:

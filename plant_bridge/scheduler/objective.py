@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from plant_bridge.scheduler.jobs import ShoeJob
 
-__all__ = ["DEFAULT_WEIGHTS", "Weights", "evaluate", "order_weights", "arrival_groups", "priority_lateness_s",
+__all__ = ["DEFAULT_WEIGHTS", "Weights", "order_weights", "arrival_groups", "priority_lateness_s",
            "order_due", "order_finish", "tardiness_s", "evaluate_terms"]
 
 
@@ -136,10 +136,3 @@ def evaluate_terms(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s:
             "over_limit": w.over_limit * total * overflow_s,
             "tardiness": w.tardiness * total * late,
             "priority": w.priority * total * priority_lateness_s(jobs, done)}
-
-
-def evaluate(jobs: Iterable[ShoeJob], done: Mapping[str, float], origin_s: float, end_s: float,
-             overflow_s: float, w: Weights, unfinished_penalty_s: float = 0.0) -> float:
-    """J for a timetable: `done` shoe -> finish time, `end_s` its last operation's end."""
-    t = evaluate_terms(jobs, done, origin_s, end_s, overflow_s, w, unfinished_penalty_s)
-    return t["makespan"] + t["flow"] + t["over_limit"] + t["tardiness"] + t["priority"]

@@ -92,6 +92,11 @@ class Ranker:
     def finished(self, shoe_id: str) -> None:
         self.ahead[self.group[shoe_id]].discard(shoe_id)
 
+    def reset(self) -> None:
+        """Every shoe of the snapshot unfinished again (for another timeline of the same snapshot)."""
+        for g, shoes in self.ahead.items():  # in place: `higher` holds these very sets
+            shoes.update(sid for sid, group in self.group.items() if group == g)
+
     def blocked(self, tl: Timeline, task: Task) -> bool:
         """A normal shoe's last task waits for the priority shoes that arrived with it."""
         if not self.priority_groups:
